@@ -1,0 +1,241 @@
+r"""The navigation problem: constant-velocity arcs among sensed obstacles (paper Section IV).
+
+Behavior: :math:`\theta_i = (v, \omega)` held constant on each interval. The
+robot sees only the points :math:`o_k` where its 16 range rays (angles
+:math:`x_3 + 2\pi k/16`, range 3 m) first meet an obstacle. Costs
+
+.. math::
+
+    L = \tfrac{\rho_1}{2}(v - v_d)^2 + \tfrac{\rho_2}{2}\omega^2
+        + \rho_3 \sum_k e^{-\rho_4 |p - o_k|^2}, \qquad
+    \Psi = \tfrac{\rho_5}{2}|p(t_0 + \Delta) - x_g|^2 .
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sqpbmpc import InvalidArgumentError, RunningCost, SwitchedProblem, TerminalCost
+from sqpbmpc.behaviors import constant_velocity_arc
+
+from .common import Scenario
+
+__all__ = ["Environment", "ENVIRONMENTS", "navigation_problem", "NAVIGATION_DEFAULTS", "range_scan"]
+
+#: Defaults of ``spec/problems.md``, section 2.
+NAVIGATION_DEFAULTS = dict(
+    v_d=1.0,
+    rho1=1.0,
+    rho2=0.5,
+    rho3=50.0,
+    rho4=4.0,
+    rho5=2.0,
+    steps_per_interval=20,
+    horizon=3.0,
+    dt=0.1,
+    duration=60.0,
+    x0=(0.0, 0.0, 0.0),
+    theta_lower=(0.0, -2.0),
+    theta_upper=(1.5, 2.0),
+    theta_init=(1.0, 0.0),
+    n_rays=16,
+    sensor_range=3.0,
+    robot_radius=0.2,
+    goal_tolerance=0.3,
+)
+
+
+@dataclass(frozen=True)
+class Environment:
+    """Obstacles (circles and wall segments) and a goal.
+
+    Attributes
+    ----------
+    name : str
+        Label.
+    goal : tuple of float
+        Goal position :math:`x_g`.
+    circles : tuple of (cx, cy, radius)
+        Circular obstacles.
+    walls : tuple of ((ax, ay), (bx, by))
+        Wall segments.
+    """
+
+    name: str
+    goal: tuple
+    circles: tuple = ()
+    walls: tuple = ()
+
+    def clearance(self, p) -> float:
+        """Distance from ``p`` to the nearest obstacle surface (negative inside a circle)."""
+        p = np.asarray(p, dtype=float)[:2]
+        d = np.inf
+        for cx, cy, r in self.circles:
+            d = min(d, float(np.hypot(p[0] - cx, p[1] - cy) - r))
+        for a, b in self.walls:
+            a = np.asarray(a, dtype=float)
+            b = np.asarray(b, dtype=float)
+            ab = b - a
+            t = np.clip(np.dot(p - a, ab) / np.dot(ab, ab), 0.0, 1.0)
+            d = min(d, float(np.linalg.norm(p - (a + t * ab))))
+        return d
+
+
+ENVIRONMENTS = {
+    "forest": Environment(
+        "forest",
+        goal=(10.0, 0.0),
+        circles=((3.0, 0.3, 0.6), (5.0, -1.2, 0.7), (6.5, 1.0, 0.6), (8.0, -0.2, 0.5), (4.5, 2.2, 0.5)),
+    ),
+    "gap": Environment(
+        "gap",
+        goal=(10.0, 2.5),
+        walls=(((5.0, -4.0), (5.0, -0.6)), ((5.0, 0.6), (5.0, 4.0))),
+    ),
+    "zigzag": Environment(
+        "zigzag",
+        goal=(10.0, 3.0),
+        circles=((8.5, 1.5, 0.5),),
+        walls=(((3.0, -2.0), (3.0, 1.5)), ((6.5, 4.5), (6.5, 1.0))),
+    ),
+}
+
+
+def range_scan(env: Environment, x, n_rays: int = 16, max_range: float = 3.0) -> np.ndarray:
+    """The points where the robot's range rays first meet an obstacle.
+
+    Parameters
+    ----------
+    env : Environment
+        The obstacles.
+    x : array_like
+        Robot state ``(x1, x2, heading)``.
+    n_rays : int
+        Rays at angles ``heading + 2 pi k / n_rays``.
+    max_range : float
+        Sensor range; a ray that meets nothing within it returns no point.
+
+    Returns
+    -------
+    ndarray, shape (m, 2)
+        The hit points, ``m <= n_rays`` (possibly zero).
+    """
+    x = np.asarray(x, dtype=float)
+    p = x[:2]
+    ang = x[2] + 2.0 * np.pi * np.arange(n_rays) / n_rays
+    dirs = np.stack((np.cos(ang), np.sin(ang)), axis=1)
+    t_hit = np.full(n_rays, np.inf)
+    for cx, cy, r in env.circles:
+        m = p - np.array([cx, cy])
+        bq = dirs @ m
+        cq = m @ m - r * r
+        disc = bq * bq - cq
+        ok = disc >= 0.0
+        sq = np.sqrt(np.where(ok, disc, 0.0))
+        t1 = -bq - sq
+        t2 = -bq + sq
+        t = np.where(t1 >= 0.0, t1, np.where(t2 >= 0.0, 0.0, np.inf))
+        t_hit = np.minimum(t_hit, np.where(ok, t, np.inf))
+    for a, b in env.walls:
+        a = np.asarray(a, dtype=float)
+        e = np.asarray(b, dtype=float) - a
+        denom = dirs[:, 0] * e[1] - dirs[:, 1] * e[0]
+        w = a - p
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (w[0] * e[1] - w[1] * e[0]) / denom
+            u = (w[0] * dirs[:, 1] - w[1] * dirs[:, 0]) / denom
+        ok = (np.abs(denom) > 1e-12) & (t >= 0.0) & (u >= 0.0) & (u <= 1.0)
+        t_hit = np.minimum(t_hit, np.where(ok, t, np.inf))
+    hit = t_hit <= max_range
+    return p + t_hit[hit, None] * dirs[hit]
+
+
+def navigation_problem(env: str | Environment = "forest", n_switches: int = 2, **overrides) -> Scenario:
+    """Build the navigation scenario in one of the environments.
+
+    Parameters
+    ----------
+    env : str or Environment, default "forest"
+        ``"forest"``, ``"gap"``, ``"zigzag"``, or an :class:`Environment`.
+    n_switches : int, default 2
+        ``N``.
+    **overrides
+        Any key of :data:`NAVIGATION_DEFAULTS`.
+
+    Returns
+    -------
+    Scenario
+        The problem (its ``env`` argument is the scan, an ``(m, 2)`` array),
+        initial state and plan, the sensor model and the clearance function.
+    """
+    if isinstance(env, str):
+        if env not in ENVIRONMENTS:
+            raise InvalidArgumentError(f"unknown environment {env!r}; choose from {sorted(ENVIRONMENTS)}")
+        env = ENVIRONMENTS[env]
+    if not isinstance(env, Environment):
+        raise InvalidArgumentError(f"env must be a name or an Environment, not {type(env).__name__}")
+    unknown = set(overrides) - set(NAVIGATION_DEFAULTS)
+    if unknown:
+        raise InvalidArgumentError(f"unknown navigation setting(s): {sorted(unknown)}")
+    if isinstance(n_switches, bool) or not isinstance(n_switches, (int, np.integer)) or n_switches < 0:
+        raise InvalidArgumentError(f"n_switches must be a non-negative integer, got {n_switches!r}")
+    p = {**NAVIGATION_DEFAULTS, **overrides}
+    v_d = float(p["v_d"])
+    rho1, rho2, rho3, rho4, rho5 = (float(p[f"rho{k}"]) for k in range(1, 6))
+    goal = np.asarray(env.goal, dtype=float)
+
+    def running(x, theta, pts):
+        L = 0.5 * rho1 * (theta[0] - v_d) ** 2 + 0.5 * rho2 * theta[1] ** 2
+        if pts is not None and len(pts):
+            d = x[:2] - pts
+            L += rho3 * np.exp(-rho4 * np.einsum("ij,ij->i", d, d)).sum()
+        return L
+
+    def running_grad_x(x, theta, pts):
+        g = np.zeros(x.shape[0])
+        if pts is not None and len(pts):
+            d = x[:2] - pts
+            e = np.exp(-rho4 * np.einsum("ij,ij->i", d, d))
+            g[:2] = -2.0 * rho3 * rho4 * (e @ d)
+        return g
+
+    def running_grad_params(x, theta, pts):
+        return np.array([rho1 * (theta[0] - v_d), rho2 * theta[1]])
+
+    def terminal(x, pts):
+        d = x[:2] - goal
+        return 0.5 * rho5 * (d @ d)
+
+    def terminal_grad(x, pts):
+        g = np.zeros(x.shape[0])
+        g[:2] = rho5 * (x[:2] - goal)
+        return g
+
+    behavior = constant_velocity_arc()
+    problem = SwitchedProblem(
+        [behavior] * (n_switches + 1),
+        RunningCost(running, running_grad_x, running_grad_params),
+        TerminalCost(terminal, terminal_grad),
+        horizon=p["horizon"],
+        params_lower=np.asarray(p["theta_lower"], dtype=float),
+        params_upper=np.asarray(p["theta_upper"], dtype=float),
+        steps_per_interval=int(p["steps_per_interval"]),
+        name=f"navigation {env.name} (N={n_switches})",
+    )
+    n_rays, rng = int(p["n_rays"]), float(p["sensor_range"])
+    theta0 = [np.asarray(p["theta_init"], dtype=float) for _ in range(n_switches + 1)]
+    return Scenario(
+        name="navigation",
+        problem=problem,
+        x0=np.asarray(p["x0"], dtype=float),
+        theta0=theta0,
+        dt=float(p["dt"]),
+        duration=float(p["duration"]),
+        sense=lambda x: range_scan(env, x, n_rays, rng),
+        clearance=env.clearance,
+        robot_radius=float(p["robot_radius"]),
+        controls=lambda x, theta: np.asarray(theta, dtype=float),
+        params={**p, "env": env.name, "goal": tuple(env.goal)},
+    )

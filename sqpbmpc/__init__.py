@@ -1,0 +1,45 @@
+"""sqpbmpc: behavior-based switch-time model predictive control solved by SQP.
+
+A robot runs a string of parameterized feedback behaviors that switch at
+times :math:`\\tau_1 \\le \\dots \\le \\tau_N` inside a receding horizon; each MPC
+step optimizes the behaviors' parameters and the switch times by SQP, with
+adjoint gradients, a damped BFGS Hessian and QP subproblems solved through
+:mod:`qpsolvers`.
+"""
+
+from .adjoint import Gradient
+from .derivatives import DerivativeCheck, check_derivatives
+from .exceptions import (
+    InvalidArgumentError,
+    ProblemDefinitionError,
+    QPSolverError,
+    SimulationError,
+    SQPBMPCError,
+    UnknownSolverError,
+)
+from .layout import Layout
+from .problem import Behavior, Evaluation, RunningCost, SwitchCost, SwitchedProblem, TerminalCost
+from .simulate import Trajectory
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Behavior",
+    "RunningCost",
+    "TerminalCost",
+    "SwitchCost",
+    "SwitchedProblem",
+    "Evaluation",
+    "Gradient",
+    "Trajectory",
+    "Layout",
+    "check_derivatives",
+    "DerivativeCheck",
+    "SQPBMPCError",
+    "ProblemDefinitionError",
+    "InvalidArgumentError",
+    "SimulationError",
+    "QPSolverError",
+    "UnknownSolverError",
+    "__version__",
+]

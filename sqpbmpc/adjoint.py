@@ -1,0 +1,129 @@
+r"""The backward sweep: the discrete adjoint of the RK4 simulation.
+
+For each step of :func:`~sqpbmpc.simulate.rk4_forward`, with costate
+:math:`a = \bar x_{k+1}` and :math:`\bar q = 1`, reverse-mode differentiation
+of the step gives the stage adjoints
+
+.. math::
+
+    \bar k_j = \delta\, b_j\, a + c_{j+1} \delta\, \bar X_{j+1}, \qquad
+    \bar X_j = \Big(\frac{\partial f_i}{\partial x}\Big)^{\!T}\!(X_j)\, \bar k_j
+             + \delta\, b_j \Big(\frac{\partial L_i}{\partial x}\Big)^{\!T}\!(X_j),
+
+(for :math:`j = 4, 3, 2, 1`, with :math:`\bar X_5 = 0`), and then
+
+.. math::
+
+    \bar x_k = a + \sum_j \bar X_j, \qquad
+    \bar\theta_i \mathrel{+}= \sum_j \Big(\frac{\partial f_i}{\partial \theta_i}\Big)^{\!T} \bar k_j
+               + \delta\, b_j \Big(\frac{\partial L_i}{\partial \theta_i}\Big)^{\!T},
+
+    \bar\delta = a^T \sum_j b_j k_j + \sum_j b_j \ell_j
+               + \sum_{j \ge 2} c_j\, k_{j-1}^T \bar X_j .
+
+The node costates :math:`\bar x_k` are the discrete costates :math:`\lambda(t_k)`
+(Theorem 2.1 in the limit of a fine grid), the sums
+:math:`\bar\theta_i` are the parameter costates :math:`\rho_i(\tau_i)`, and
+:math:`\partial J/\partial h_i = \sum_k \bar\delta_k / K` is the derivative with
+respect to the interval's duration, which tends to the interval's
+Hamiltonian :math:`H_i = L_i + \lambda^T f_i` (constant along an autonomous
+interval). The switch-time gradient follows as
+:math:`\partial J/\partial \tau_i = \partial J/\partial h_{i-1} - \partial J/\partial h_i`,
+the jump of the Hamiltonian. Because this is the exact derivative of the
+computed cost, line searches and quasi-Newton updates see a consistent gradient.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .simulate import RK4_B, RK4_C
+
+__all__ = ["Gradient", "rk4_adjoint"]
+
+
+def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end):
+    """Sweep backwards through the stored RK4 steps.
+
+    Parameters
+    ----------
+    stages, kf, kl : ndarray
+        Stored stage states, stage derivatives and stage running costs from
+        :func:`~sqpbmpc.simulate.rk4_forward`.
+    dur, K, th, off, env
+        As for :func:`~sqpbmpc.simulate.rk4_forward`.
+    jac : callable
+        ``jac(i, x, theta_i, env) -> (df/dx (n, n), df/dtheta (n, p_i), dL/dx (n,), dL/dtheta (p_i,))``.
+    lam_end : ndarray, shape (n,)
+        :math:`\\lambda(t_0 + \\Delta) = \\nabla \\Psi`.
+
+    Returns
+    -------
+    lam : ndarray, shape (M K + 1, n)
+        Discrete costates at the grid nodes.
+    gth : ndarray
+        :math:`\\partial J / \\partial \\theta` from the running costs (all intervals, concatenated).
+    gdur : ndarray, shape (M,)
+        :math:`\\partial J / \\partial h_i`.
+    """
+    M = dur.shape[0]
+    S = stages.shape[0]
+    n = stages.shape[2]
+    lam = np.empty((S + 1, n))
+    lam[S] = lam_end
+    gth = np.zeros(th.shape[0])
+    gdur = np.zeros(M)
+    a = lam_end.copy()
+    bk = np.empty((4, n))
+    for i in range(M - 1, -1, -1):
+        dt = dur[i] / K
+        lo = off[i]
+        hi = off[i + 1]
+        thi = th[lo:hi]
+        gsum = 0.0
+        for k in range(K - 1, -1, -1):
+            s = i * K + k
+            anew = a.copy()
+            gdt = 0.0
+            for j in range(4):
+                bk[j] = (RK4_B[j] * dt) * a
+                gdt += RK4_B[j] * (a @ kf[s, j] + kl[s, j])
+            for j in range(3, -1, -1):
+                fx, fp, lx, lp = jac(i, stages[s, j], thi, env)
+                wl = RK4_B[j] * dt
+                bX = fx.T @ bk[j] + wl * lx
+                gth[lo:hi] += fp.T @ bk[j] + wl * lp
+                anew += bX
+                if j > 0:
+                    bk[j - 1] += (RK4_C[j] * dt) * bX
+                    gdt += RK4_C[j] * (kf[s, j - 1] @ bX)
+            a = anew
+            lam[s] = a
+            gsum += gdt
+        gdur[i] = gsum / K
+    return lam, gth, gdur
+
+
+@dataclass(frozen=True)
+class Gradient:
+    """The gradient of the cost, and the adjoint quantities behind it.
+
+    Attributes
+    ----------
+    theta : list of ndarray
+        :math:`\\partial J / \\partial \\theta_i` for each interval.
+    tau : ndarray, shape (N,)
+        :math:`\\partial J / \\partial \\tau_i` (the jump of the Hamiltonian).
+    duration : ndarray, shape (N + 1,)
+        :math:`\\partial J / \\partial h_i`, the derivative with respect to each
+        interval's duration (tends to the interval's Hamiltonian :math:`H_i`).
+    costate : ndarray, shape (M K + 1, n)
+        Discrete costates :math:`\\lambda` at the grid nodes of the trajectory.
+    """
+
+    theta: list
+    tau: np.ndarray
+    duration: np.ndarray
+    costate: np.ndarray

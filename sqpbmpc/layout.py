@@ -1,0 +1,126 @@
+"""Packing and unpacking of the decision vector ``z = (theta_0..theta_N, s_1..s_N)``.
+
+The optimizer works on one flat vector. The parameter vectors of the ``N + 1``
+intervals come first, in interval order, then the switch times measured from
+the start of the horizon, ``s_i = tau_i - t0``. Relative switch times keep the
+variables well scaled whatever the absolute time of an MPC step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .exceptions import InvalidArgumentError
+
+__all__ = ["Layout"]
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Sizes and offsets of the blocks of ``z``.
+
+    Parameters
+    ----------
+    n_params : tuple of int
+        Number of parameters of each of the ``N + 1`` intervals.
+    """
+
+    n_params: tuple[int, ...]
+
+    @property
+    def n_intervals(self) -> int:
+        """Number of intervals ``N + 1``."""
+        return len(self.n_params)
+
+    @property
+    def n_switches(self) -> int:
+        """Number of switch times ``N``."""
+        return len(self.n_params) - 1
+
+    @property
+    def n_theta(self) -> int:
+        """Total number of behavior parameters."""
+        return int(sum(self.n_params))
+
+    @property
+    def size(self) -> int:
+        """Length of ``z``."""
+        return self.n_theta + self.n_switches
+
+    @property
+    def offsets(self) -> np.ndarray:
+        """Start of each interval's parameters in ``z`` (length ``N + 2``)."""
+        return np.concatenate(([0], np.cumsum(self.n_params))).astype(np.int64)
+
+    @property
+    def tau_slice(self) -> slice:
+        """The slice of ``z`` that holds the relative switch times."""
+        return slice(self.n_theta, self.size)
+
+    def theta_slice(self, i: int) -> slice:
+        """The slice of ``z`` that holds the parameters of interval ``i``."""
+        off = self.offsets
+        return slice(int(off[i]), int(off[i + 1]))
+
+    def pack_theta(self, theta: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:
+        """Validate a sequence of ``N + 1`` parameter vectors and concatenate them.
+
+        Raises
+        ------
+        InvalidArgumentError
+            If the number of vectors or any vector's length is wrong, or a value
+            is not finite.
+        """
+        if isinstance(theta, np.ndarray) and theta.ndim == 2 and len(set(self.n_params)) == 1:
+            theta = list(theta)
+        try:
+            seq = list(theta)
+        except TypeError as exc:
+            raise InvalidArgumentError(
+                f"theta must be a sequence of {self.n_intervals} parameter vectors"
+            ) from exc
+        if len(seq) != self.n_intervals:
+            raise InvalidArgumentError(
+                f"theta has {len(seq)} parameter vectors; the problem has "
+                f"{self.n_intervals} intervals (N + 1 with N = {self.n_switches})"
+            )
+        parts = []
+        for i, (th, p) in enumerate(zip(seq, self.n_params)):
+            arr = _as_float_vector(th, f"theta[{i}]")
+            if arr.shape != (p,):
+                raise InvalidArgumentError(
+                    f"theta[{i}] has shape {arr.shape}; interval {i} expects ({p},)"
+                )
+            parts.append(arr)
+        flat = np.concatenate(parts) if parts else np.zeros(0)
+        return flat
+
+    def unpack_theta(self, z: np.ndarray) -> list[np.ndarray]:
+        """The list of per-interval parameter vectors held in ``z`` (copies)."""
+        off = self.offsets
+        return [np.array(z[off[i] : off[i + 1]], dtype=float) for i in range(self.n_intervals)]
+
+    def pack(self, theta: Sequence[np.ndarray], s: np.ndarray) -> np.ndarray:
+        """``z`` from parameter vectors and relative switch times."""
+        return np.concatenate((self.pack_theta(theta), np.asarray(s, dtype=float)))
+
+    def unpack(self, z: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+        """Parameter vectors and relative switch times held in ``z``."""
+        return self.unpack_theta(z), np.array(z[self.tau_slice], dtype=float)
+
+
+def _as_float_vector(value, name: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidArgumentError(f"{name} must be an array of numbers") from exc
+    if arr.ndim == 0:
+        arr = arr.reshape(1)
+    if arr.ndim != 1:
+        raise InvalidArgumentError(f"{name} must be one-dimensional, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InvalidArgumentError(f"{name} contains non-finite values: {arr}")
+    return arr

@@ -1,0 +1,696 @@
+r"""The switched problem: behaviors, costs, bounds and the horizon.
+
+Over the horizon :math:`[t_0, t_0 + \Delta]` a string of :math:`N + 1`
+behaviors runs, behavior :math:`i` on :math:`[\tau_i, \tau_{i+1})` with
+:math:`\tau_0 = t_0`, :math:`\tau_{N+1} = t_0 + \Delta`. The cost is
+
+.. math::
+
+    J(\tau, \theta) = \sum_{i=0}^{N} \int_{\tau_i}^{\tau_{i+1}} L_i(x, \theta_i, O)\,dt
+        + \sum_{i=1}^{N} \Phi_i(\theta_i, \theta_{i-1}) + \Psi(x(t_0 + \Delta), O),
+    \qquad \dot x = f_i(x, \theta_i) \text{ on } [\tau_i, \tau_{i+1}),\ x(t_0) = x_0 .
+
+A :class:`SwitchedProblem` is immutable; the receding-horizon state lives in
+:class:`~sqpbmpc.MPCController`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from .adjoint import Gradient, rk4_adjoint
+from .derivatives import fd_gradient, fd_jacobian
+from .exceptions import InvalidArgumentError, ProblemDefinitionError, SimulationError
+from .layout import Layout, _as_float_vector
+from .simulate import Trajectory, rk4_forward
+
+__all__ = [
+    "Behavior",
+    "RunningCost",
+    "TerminalCost",
+    "SwitchCost",
+    "SwitchedProblem",
+    "Evaluation",
+]
+
+
+def _check_callable(obj, name: str, optional: bool = False) -> None:
+    if obj is None and optional:
+        return
+    if not callable(obj):
+        raise ProblemDefinitionError(f"{name} must be callable, got {type(obj).__name__}")
+
+
+class Behavior:
+    r"""A parameterized feedback behavior: closed-loop dynamics :math:`\dot x = f(x, \theta)`.
+
+    Parameters
+    ----------
+    dynamics : callable
+        ``f(x, theta) -> ndarray (n,)``, the closed-loop vector field of the
+        plant under the behavior's feedback law :math:`u = \kappa(x, \theta)`.
+    n_params : int
+        Length of :math:`\theta`; may be 0 (the behavior is fixed and only its
+        switch times are optimized).
+    jac_x : callable, optional
+        ``(x, theta) -> ndarray (n, n)``, :math:`\partial f / \partial x`.
+        Central differences (:mod:`sqpbmpc.derivatives`) when omitted.
+    jac_params : callable, optional
+        ``(x, theta) -> ndarray (n, n_params)``, :math:`\partial f / \partial \theta`.
+        Central differences when omitted.
+    name : str, optional
+        A label for reports and error messages.
+    """
+
+    __slots__ = ("_dynamics", "_n_params", "_jac_x", "_jac_params", "_name")
+
+    def __init__(
+        self,
+        dynamics: Callable[[np.ndarray, np.ndarray], np.ndarray],
+        n_params: int,
+        jac_x: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+        jac_params: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+        name: str | None = None,
+    ):
+        _check_callable(dynamics, "dynamics")
+        _check_callable(jac_x, "jac_x", optional=True)
+        _check_callable(jac_params, "jac_params", optional=True)
+        if isinstance(n_params, bool) or not isinstance(n_params, (int, np.integer)) or n_params < 0:
+            raise ProblemDefinitionError(f"n_params must be a non-negative integer, got {n_params!r}")
+        self._dynamics = dynamics
+        self._n_params = int(n_params)
+        self._jac_x = jac_x
+        self._jac_params = jac_params
+        self._name = name if name is not None else getattr(dynamics, "__name__", "behavior")
+
+    @property
+    def n_params(self) -> int:
+        """Number of parameters :math:`\\dim \\theta`."""
+        return self._n_params
+
+    @property
+    def name(self) -> str:
+        """The behavior's label."""
+        return self._name
+
+    @property
+    def jac_x_supplied(self) -> bool:
+        """Whether :math:`\\partial f/\\partial x` is analytic (supplied by the user)."""
+        return self._jac_x is not None
+
+    @property
+    def jac_params_supplied(self) -> bool:
+        """Whether :math:`\\partial f/\\partial \\theta` is analytic (supplied by the user)."""
+        return self._jac_params is not None
+
+    def dynamics(self, x: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """Evaluate :math:`f(x, \\theta)`."""
+        return self._dynamics(x, theta)
+
+    def jac_x(self, x: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """:math:`\\partial f/\\partial x`, supplied or by central differences."""
+        if self._jac_x is not None:
+            return self._jac_x(x, theta)
+        return fd_jacobian(self._dynamics, x, theta)
+
+    def jac_params(self, x: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """:math:`\\partial f/\\partial \\theta`, supplied or by central differences."""
+        if self._jac_params is not None:
+            return self._jac_params(x, theta)
+        return fd_jacobian(lambda p, y: self._dynamics(y, p), theta, x)
+
+    def __repr__(self) -> str:
+        return f"Behavior(name={self._name!r}, n_params={self._n_params})"
+
+
+class RunningCost:
+    """A running cost :math:`L(x, \\theta, O)` with optional analytic gradients.
+
+    Parameters
+    ----------
+    fun : callable
+        ``L(x, theta, env) -> float``.
+    grad_x : callable, optional
+        ``(x, theta, env) -> ndarray (n,)``; central differences when omitted.
+    grad_params : callable, optional
+        ``(x, theta, env) -> ndarray (n_params,)``; central differences when omitted.
+    """
+
+    __slots__ = ("fun", "_grad_x", "_grad_params")
+
+    def __init__(self, fun, grad_x=None, grad_params=None):
+        _check_callable(fun, "running_cost")
+        _check_callable(grad_x, "grad_x", optional=True)
+        _check_callable(grad_params, "grad_params", optional=True)
+        self.fun = fun
+        self._grad_x = grad_x
+        self._grad_params = grad_params
+
+    @property
+    def grad_x_supplied(self) -> bool:
+        """Whether :math:`\\partial L/\\partial x` is supplied."""
+        return self._grad_x is not None
+
+    @property
+    def grad_params_supplied(self) -> bool:
+        """Whether :math:`\\partial L/\\partial \\theta` is supplied."""
+        return self._grad_params is not None
+
+    def grad_x(self, x, theta, env):
+        """:math:`\\partial L/\\partial x`, supplied or by central differences."""
+        if self._grad_x is not None:
+            return self._grad_x(x, theta, env)
+        return fd_gradient(self.fun, x, theta, env)
+
+    def grad_params(self, x, theta, env):
+        """:math:`\\partial L/\\partial \\theta`, supplied or by central differences."""
+        if self._grad_params is not None:
+            return self._grad_params(x, theta, env)
+        return fd_gradient(lambda p, y, e: self.fun(y, p, e), theta, x, env)
+
+
+class TerminalCost:
+    """A terminal cost :math:`\\Psi(x, O)` with an optional analytic gradient.
+
+    Parameters
+    ----------
+    fun : callable
+        ``Psi(x, env) -> float``.
+    grad_x : callable, optional
+        ``(x, env) -> ndarray (n,)``; central differences when omitted.
+    """
+
+    __slots__ = ("fun", "_grad_x")
+
+    def __init__(self, fun, grad_x=None):
+        _check_callable(fun, "terminal_cost")
+        _check_callable(grad_x, "grad_x", optional=True)
+        self.fun = fun
+        self._grad_x = grad_x
+
+    @property
+    def grad_x_supplied(self) -> bool:
+        """Whether :math:`\\partial \\Psi/\\partial x` is supplied."""
+        return self._grad_x is not None
+
+    def grad_x(self, x, env):
+        """:math:`\\partial \\Psi/\\partial x`, supplied or by central differences."""
+        if self._grad_x is not None:
+            return self._grad_x(x, env)
+        return fd_gradient(self.fun, x, env)
+
+
+class SwitchCost:
+    """A switch cost :math:`\\Phi(\\theta_i, \\theta_{i-1})` with an optional analytic gradient.
+
+    Parameters
+    ----------
+    fun : callable
+        ``Phi(theta_i, theta_prev) -> float``.
+    grad : callable, optional
+        ``(theta_i, theta_prev) -> (dPhi/dtheta_i, dPhi/dtheta_prev)``;
+        central differences when omitted.
+    """
+
+    __slots__ = ("fun", "_grad")
+
+    def __init__(self, fun, grad=None):
+        _check_callable(fun, "switch_cost")
+        _check_callable(grad, "grad", optional=True)
+        self.fun = fun
+        self._grad = grad
+
+    @property
+    def grad_supplied(self) -> bool:
+        """Whether the gradient is supplied."""
+        return self._grad is not None
+
+    def grad(self, theta_i, theta_prev):
+        """Both partial gradients, supplied or by central differences."""
+        if self._grad is not None:
+            return self._grad(theta_i, theta_prev)
+        g_i = fd_gradient(self.fun, theta_i, theta_prev)
+        g_prev = fd_gradient(lambda b, a: self.fun(a, b), theta_prev, theta_i)
+        return g_i, g_prev
+
+
+def _as_running_cost(obj) -> RunningCost:
+    return obj if isinstance(obj, RunningCost) else RunningCost(obj)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Cost (and optionally gradient) at one point of the relative decision vector.
+
+    Attributes
+    ----------
+    fun : float
+        The cost :math:`J`.
+    grad : ndarray or None
+        :math:`\\nabla_z J` over ``z = (theta, tau - t0)``, if requested.
+    trajectory : Trajectory
+        The simulated plan.
+    gradient : Gradient or None
+        The structured gradient with costates, if requested.
+    """
+
+    fun: float
+    grad: np.ndarray | None
+    trajectory: Trajectory
+    gradient: Gradient | None
+
+
+class SwitchedProblem:
+    r"""A string of ``N + 1`` behaviors with costs, bounds and a horizon.
+
+    Parameters
+    ----------
+    behaviors : sequence of Behavior
+        One behavior per interval (``N + 1`` of them; the same object may repeat).
+    running_cost : callable or RunningCost, or a sequence of N + 1 of them
+        :math:`L_i(x, \theta_i, O)`; one for all intervals or one per interval.
+    terminal_cost : callable or TerminalCost
+        :math:`\Psi(x, O)`.
+    horizon : float
+        :math:`\Delta > 0`.
+    switch_cost : callable or SwitchCost, or a sequence of N of them, optional
+        :math:`\Phi_i(\theta_i, \theta_{i-1})` for ``i = 1..N``; zero when omitted.
+    params_lower, params_upper : optional
+        Parameter bounds. ``None`` (unbounded), one array for every interval
+        (when all intervals have the same number of parameters), all intervals'
+        bounds concatenated (as :attr:`params_lower` returns them), or a
+        sequence of ``N + 1`` entries, each an array of the interval's length or
+        ``None``.
+        Use ``-inf``/``inf`` for unbounded entries.
+    steps_per_interval : int, default 25
+        RK4 steps ``K`` on every interval.
+    name : str, optional
+        A label for reports.
+
+    Raises
+    ------
+    ProblemDefinitionError
+        If any argument is inconsistent (wrong counts, ``horizon <= 0``,
+        ``steps_per_interval < 1``, a lower bound above an upper bound, ...).
+    """
+
+    def __init__(
+        self,
+        behaviors: Sequence[Behavior],
+        running_cost,
+        terminal_cost,
+        horizon: float,
+        switch_cost=None,
+        params_lower=None,
+        params_upper=None,
+        steps_per_interval: int = 25,
+        name: str | None = None,
+    ):
+        if isinstance(behaviors, Behavior):
+            behaviors = [behaviors]
+        try:
+            behaviors = tuple(behaviors)
+        except TypeError as exc:
+            raise ProblemDefinitionError("behaviors must be a sequence of Behavior") from exc
+        if not behaviors:
+            raise ProblemDefinitionError("behaviors must hold at least one Behavior (N + 1 >= 1)")
+        for i, b in enumerate(behaviors):
+            if not isinstance(b, Behavior):
+                raise ProblemDefinitionError(f"behaviors[{i}] is a {type(b).__name__}, not a Behavior")
+        M = len(behaviors)
+        self._behaviors = behaviors
+        self._layout = Layout(tuple(b.n_params for b in behaviors))
+
+        if isinstance(running_cost, (list, tuple)):
+            if len(running_cost) != M:
+                raise ProblemDefinitionError(
+                    f"running_cost has {len(running_cost)} entries; expected one or {M} (one per interval)"
+                )
+            self._running = tuple(_as_running_cost(c) for c in running_cost)
+        else:
+            rc = _as_running_cost(running_cost)
+            self._running = (rc,) * M
+        self._terminal = terminal_cost if isinstance(terminal_cost, TerminalCost) else TerminalCost(terminal_cost)
+
+        if switch_cost is None:
+            self._switch: tuple[SwitchCost, ...] = ()
+        elif isinstance(switch_cost, (list, tuple)):
+            if len(switch_cost) != M - 1:
+                raise ProblemDefinitionError(
+                    f"switch_cost has {len(switch_cost)} entries; expected one or N = {M - 1}"
+                )
+            self._switch = tuple(c if isinstance(c, SwitchCost) else SwitchCost(c) for c in switch_cost)
+        else:
+            sc = switch_cost if isinstance(switch_cost, SwitchCost) else SwitchCost(switch_cost)
+            self._switch = (sc,) * (M - 1)
+
+        try:
+            horizon = float(horizon)
+        except (TypeError, ValueError) as exc:
+            raise ProblemDefinitionError(f"horizon must be a number, got {horizon!r}") from exc
+        if not np.isfinite(horizon) or horizon <= 0.0:
+            raise ProblemDefinitionError(f"horizon must be finite and > 0, got {horizon}")
+        self._horizon = horizon
+        if (
+            isinstance(steps_per_interval, bool)
+            or not isinstance(steps_per_interval, (int, np.integer))
+            or steps_per_interval < 1
+        ):
+            raise ProblemDefinitionError(
+                f"steps_per_interval must be an integer >= 1, got {steps_per_interval!r}"
+            )
+        self._K = int(steps_per_interval)
+        self._lb = self._bounds(params_lower, "params_lower", -np.inf)
+        self._ub = self._bounds(params_upper, "params_upper", np.inf)
+        bad = np.nonzero(self._lb > self._ub)[0]
+        if bad.size:
+            j = int(bad[0])
+            i = int(np.searchsorted(self._layout.offsets, j, side="right") - 1)
+            k = j - int(self._layout.offsets[i])
+            raise ProblemDefinitionError(
+                f"params_lower[{i}][{k}] = {self._lb[j]} is above params_upper[{i}][{k}] = {self._ub[j]}"
+            )
+        self._name = name or "switched problem"
+        self._off = self._layout.offsets
+        self._probed: set[int] = set()
+        self._lb.setflags(write=False)
+        self._ub.setflags(write=False)
+
+    # ------------------------------------------------------------------ set-up
+    def _bounds(self, spec, name: str, fill: float) -> np.ndarray:
+        sizes = self._layout.n_params
+        if spec is None:
+            return np.full(self._layout.n_theta, fill)
+        try:
+            arr = np.asarray(spec, dtype=float)
+        except (TypeError, ValueError):
+            arr = None
+        if arr is not None and arr.ndim == 1 and not np.any(np.isnan(arr)):
+            if len(set(sizes)) == 1 and arr.shape == (sizes[0],):
+                return np.tile(arr, len(sizes))
+            if arr.shape == (self._layout.n_theta,):
+                return arr.copy()
+        try:
+            entries = list(spec)
+        except TypeError as exc:
+            raise ProblemDefinitionError(f"{name} must be None, an array, or one entry per interval") from exc
+        if len(entries) != len(sizes):
+            raise ProblemDefinitionError(
+                f"{name} has {len(entries)} entries; expected {len(sizes)} (one per interval)"
+            )
+        parts = []
+        for i, (e, p) in enumerate(zip(entries, sizes)):
+            if e is None:
+                parts.append(np.full(p, fill))
+                continue
+            try:
+                arr = np.atleast_1d(np.asarray(e, dtype=float))
+            except (TypeError, ValueError) as exc:
+                raise ProblemDefinitionError(f"{name}[{i}] must be an array of numbers") from exc
+            if arr.shape != (p,):
+                raise ProblemDefinitionError(f"{name}[{i}] has shape {arr.shape}; interval {i} expects ({p},)")
+            if np.any(np.isnan(arr)):
+                raise ProblemDefinitionError(f"{name}[{i}] contains NaN")
+            parts.append(arr)
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    # ------------------------------------------------------------- properties
+    @property
+    def behaviors(self) -> tuple[Behavior, ...]:
+        """The behavior of each interval."""
+        return self._behaviors
+
+    @property
+    def running_costs(self) -> tuple[RunningCost, ...]:
+        """The running cost of each interval."""
+        return self._running
+
+    @property
+    def terminal_cost(self) -> TerminalCost:
+        """The terminal cost."""
+        return self._terminal
+
+    @property
+    def switch_costs(self) -> tuple[SwitchCost, ...]:
+        """The switch costs :math:`\\Phi_1..\\Phi_N` (empty if there are none)."""
+        return self._switch
+
+    @property
+    def horizon(self) -> float:
+        """:math:`\\Delta`."""
+        return self._horizon
+
+    @property
+    def steps_per_interval(self) -> int:
+        """RK4 steps per interval."""
+        return self._K
+
+    @property
+    def n_switches(self) -> int:
+        """Number of switch times ``N``."""
+        return self._layout.n_switches
+
+    @property
+    def n_intervals(self) -> int:
+        """Number of intervals ``N + 1``."""
+        return self._layout.n_intervals
+
+    @property
+    def layout(self) -> Layout:
+        """Layout of the decision vector ``z``."""
+        return self._layout
+
+    @property
+    def params_lower(self) -> np.ndarray:
+        """Lower parameter bounds, concatenated over intervals (read-only)."""
+        return self._lb
+
+    @property
+    def params_upper(self) -> np.ndarray:
+        """Upper parameter bounds, concatenated over intervals (read-only)."""
+        return self._ub
+
+    @property
+    def name(self) -> str:
+        """The problem's label."""
+        return self._name
+
+    def __repr__(self) -> str:
+        return (
+            f"SwitchedProblem(name={self._name!r}, N={self.n_switches}, horizon={self._horizon}, "
+            f"n_params={self._layout.n_params}, steps_per_interval={self._K})"
+        )
+
+    # ------------------------------------------------------------ validation
+    def validate_state(self, x0) -> np.ndarray:
+        """``x0`` as a finite float vector, or an :class:`InvalidArgumentError`."""
+        x = _as_float_vector(x0, "x0")
+        if x.shape[0] == 0:
+            raise InvalidArgumentError("x0 must have at least one component")
+        self._probe(x)
+        return x
+
+    def validate_tau(self, tau, t0: float) -> np.ndarray:
+        """Relative switch times ``s = tau - t0`` after checking order and range.
+
+        Values within ``1e-10 (1 + |t0| + horizon)`` of the feasible set are
+        accepted and clipped onto it; anything further is an error.
+        """
+        N = self.n_switches
+        try:
+            arr = np.atleast_1d(np.asarray(tau, dtype=float)) if N or np.size(tau) else np.zeros(0)
+        except (TypeError, ValueError) as exc:
+            raise InvalidArgumentError("tau must be an array of switch times") from exc
+        if arr.shape != (N,):
+            raise InvalidArgumentError(f"tau has shape {arr.shape}; the problem has N = {N} switch times")
+        if not np.all(np.isfinite(arr)):
+            raise InvalidArgumentError(f"tau contains non-finite values: {arr}")
+        slack = 1e-10 * (1.0 + abs(t0) + self._horizon)
+        s = arr - t0
+        if N:
+            if s[0] < -slack or s[-1] > self._horizon + slack:
+                raise InvalidArgumentError(
+                    f"tau must lie in the horizon [t0, t0 + horizon] = [{t0}, {t0 + self._horizon}], got {arr}"
+                )
+            if np.any(np.diff(s) < -slack):
+                raise InvalidArgumentError(f"tau must be non-decreasing, got {arr}")
+        return np.clip(np.maximum.accumulate(s) if N else s, 0.0, self._horizon)
+
+    def validate_theta(self, theta) -> np.ndarray:
+        """Concatenated parameters after checking the count, the shapes and finiteness."""
+        return self._layout.pack_theta(theta)
+
+    def _validate_t0(self, t0) -> float:
+        try:
+            t0 = float(t0)
+        except (TypeError, ValueError) as exc:
+            raise InvalidArgumentError(f"t0 must be a number, got {t0!r}") from exc
+        if not np.isfinite(t0):
+            raise InvalidArgumentError(f"t0 must be finite, got {t0}")
+        return t0
+
+    def _probe(self, x: np.ndarray) -> None:
+        """Check once per state dimension that behaviors and costs return the right shapes."""
+        n = x.shape[0]
+        if n in self._probed:
+            return
+        for i, b in enumerate(self._behaviors):
+            th = np.clip(np.zeros(b.n_params), self._lb[self._off[i] : self._off[i + 1]],
+                         self._ub[self._off[i] : self._off[i + 1]])
+            try:
+                f = np.asarray(b.dynamics(x, th), dtype=float)
+            except Exception as exc:  # a user callable: report which one failed
+                raise ProblemDefinitionError(
+                    f"behavior {i} ({b.name}) failed on a state of dimension {n}: {exc}"
+                ) from exc
+            if f.shape != (n,):
+                raise ProblemDefinitionError(
+                    f"behavior {i} ({b.name}) returned shape {f.shape}; expected ({n},) for the state x0"
+                )
+            for label, val, shape in (
+                ("jac_x", b.jac_x(x, th), (n, n)),
+                ("jac_params", b.jac_params(x, th), (n, b.n_params)),
+            ):
+                if np.shape(val) != shape:
+                    raise ProblemDefinitionError(
+                        f"behavior {i} ({b.name}) {label} returned shape {np.shape(val)}; expected {shape}"
+                    )
+        self._probed.add(n)
+
+    # ------------------------------------------------------------ evaluation
+    def _rhs(self, i, x, th, env):
+        return self._behaviors[i].dynamics(x, th), float(self._running[i].fun(x, th, env))
+
+    def _jac(self, i, x, th, env):
+        b = self._behaviors[i]
+        c = self._running[i]
+        return b.jac_x(x, th), b.jac_params(x, th), c.grad_x(x, th, env), c.grad_params(x, th, env)
+
+    def evaluate(self, x0: np.ndarray, t0: float, z: np.ndarray, env: Any = None,
+                 gradient: bool = False) -> Evaluation:
+        r"""Cost, and optionally gradient, at a relative decision vector (no validation).
+
+        This is the fast entry point used by the optimizers: ``x0`` must be a
+        finite float vector and ``z = (theta, tau - t0)`` a float vector of
+        length :attr:`layout.size <Layout.size>` whose switch part is ordered in
+        :math:`[0, \Delta]`. Negative durations are integrated backwards (the
+        smooth extension of the cost), which finite-difference checks may use.
+
+        Raises
+        ------
+        SimulationError
+            If a state or cost becomes non-finite; the message names the
+            interval and the time.
+        """
+        lay = self._layout
+        th = z[: lay.n_theta]
+        s = z[lay.n_theta :]
+        edges = np.concatenate(([0.0], s, [self._horizon]))
+        dur = np.diff(edges)
+        K = self._K
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            xs, stages, kf, kl, lint, bad = rk4_forward(x0, dur, K, th, self._off, env, self._rhs)
+        if bad >= 0:
+            i, k = divmod(bad, K)
+            t_bad = t0 + edges[i] + k * dur[i] / K
+            raise SimulationError(
+                f"the simulation became non-finite in interval {i} ({self._behaviors[i].name}) "
+                f"in the step starting at t = {t_bad:.6g}",
+                interval=i,
+                time=t_bad,
+            )
+        thetas = [th[self._off[i] : self._off[i + 1]] for i in range(lay.n_intervals)]
+        phi = sum(float(c.fun(thetas[i + 1], thetas[i])) for i, c in enumerate(self._switch))
+        x_end = xs[-1]
+        psi = float(self._terminal.fun(x_end, env))
+        if not (np.isfinite(phi) and np.isfinite(psi)):
+            raise SimulationError(
+                f"the {'switch' if not np.isfinite(phi) else 'terminal'} cost is not finite",
+                interval=lay.n_intervals - 1,
+                time=t0 + self._horizon,
+            )
+        times = t0 + np.concatenate(
+            [edges[i] + dur[i] * np.arange(K) / K for i in range(lay.n_intervals)] + [[self._horizon]]
+        )
+        interval = np.minimum(np.arange(xs.shape[0]) // K, lay.n_intervals - 1)
+        traj = Trajectory(times, xs, interval, lint, phi, psi)
+        J = traj.cost
+        if not gradient:
+            return Evaluation(J, None, traj, None)
+        lam_end = np.asarray(self._terminal.grad_x(x_end, env), dtype=float)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            lam, gth, gdur = rk4_adjoint(stages, kf, kl, dur, K, th, self._off, env, self._jac, lam_end)
+        for i, c in enumerate(self._switch):
+            g_cur, g_prev = c.grad(thetas[i + 1], thetas[i])
+            gth[self._off[i + 1] : self._off[i + 2]] += g_cur
+            gth[self._off[i] : self._off[i + 1]] += g_prev
+        gs = gdur[:-1] - gdur[1:]
+        grad = np.concatenate((gth, gs))
+        if not np.all(np.isfinite(grad)):
+            raise SimulationError("the adjoint sweep produced a non-finite gradient")
+        structured = Gradient([gth[self._off[i] : self._off[i + 1]].copy() for i in range(lay.n_intervals)],
+                              gs.copy(), gdur, lam)
+        return Evaluation(J, grad, traj, structured)
+
+    def _prepare(self, x0, t0, theta, tau) -> tuple[np.ndarray, float, np.ndarray]:
+        t0 = self._validate_t0(t0)
+        x = self.validate_state(x0)
+        z = np.concatenate((self.validate_theta(theta), self.validate_tau(tau, t0)))
+        return x, t0, z
+
+    def cost(self, x0, t0, theta, tau, env: Any = None) -> float:
+        """The cost :math:`J(\\tau, \\theta)` of a plan.
+
+        Parameters
+        ----------
+        x0 : array_like, shape (n,)
+            State at the start of the horizon.
+        t0 : float
+            Start of the horizon.
+        theta : sequence of N + 1 array_like
+            Parameters of each interval.
+        tau : array_like, shape (N,)
+            Absolute switch times, ``t0 <= tau_1 <= ... <= tau_N <= t0 + horizon``.
+        env : object, optional
+            Environment data :math:`O(t_0)` handed to the costs.
+
+        Returns
+        -------
+        float
+            The cost as integrated on the aligned RK4 grid.
+
+        Raises
+        ------
+        InvalidArgumentError
+            For wrong shapes or counts, non-finite values, or switch times
+            outside the horizon or out of order.
+        SimulationError
+            If the simulation becomes non-finite.
+        """
+        x, t0, z = self._prepare(x0, t0, theta, tau)
+        return self.evaluate(x, t0, z, env).fun
+
+    def gradient(self, x0, t0, theta, tau, env: Any = None) -> tuple[float, Gradient]:
+        """The cost and its exact gradient, from one forward and one backward sweep.
+
+        Parameters are those of :meth:`cost`.
+
+        Returns
+        -------
+        J : float
+            The cost.
+        grad : Gradient
+            ``grad.theta`` (one array per interval), ``grad.tau`` (shape (N,)),
+            and the adjoint quantities (durations' derivatives, costates).
+        """
+        x, t0, z = self._prepare(x0, t0, theta, tau)
+        ev = self.evaluate(x, t0, z, env, gradient=True)
+        return ev.fun, ev.gradient
+
+    def simulate(self, x0, t0, theta, tau, env: Any = None) -> Trajectory:
+        """Simulate a plan and return its trajectory on the integration grid."""
+        x, t0, z = self._prepare(x0, t0, theta, tau)
+        return self.evaluate(x, t0, z, env).trajectory

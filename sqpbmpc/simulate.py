@@ -1,0 +1,145 @@
+r"""Forward simulation of a string of behaviors on grids aligned with the switch times.
+
+Interval :math:`i` of duration :math:`h_i = \tau_{i+1} - \tau_i` is integrated
+with ``K`` classical Runge--Kutta (RK4) steps of size :math:`\delta_i = h_i / K`.
+This is the time-scaled form of the method (:math:`s \in [0, 1]`,
+:math:`dx/ds = h_i f_i(x, \theta_i)`): the grid moves with the switch times, so
+the computed cost is a smooth function of :math:`\tau` and zero-length intervals
+are simply steps of size zero. The running cost is integrated by the same
+scheme on the augmented state :math:`(x, q)`, :math:`\dot q = L_i(x, \theta_i)`:
+
+.. math::
+
+    X_1 = x_k,\quad X_j = x_k + c_j \delta_i\, k_{j-1},\quad
+    (k_j, \ell_j) = (f_i(X_j, \theta_i), L_i(X_j, \theta_i)),
+
+    x_{k+1} = x_k + \delta_i \sum_j b_j k_j,\qquad
+    q_{k+1} = q_k + \delta_i \sum_j b_j \ell_j,
+
+with :math:`c = (0, \tfrac12, \tfrac12, 1)` and
+:math:`b = (\tfrac16, \tfrac13, \tfrac13, \tfrac16)`.
+
+The kernel below is plain loops over preallocated arrays calling one narrow
+interface, ``rhs(i, x, theta_i, env) -> (f_i, L_i)``, so the same source runs in
+the interpreter or compiled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Trajectory", "rk4_forward", "RK4_B", "RK4_C"]
+
+#: RK4 weights ``b_j``.
+RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
+#: RK4 nodes ``c_j``.
+RK4_C = (0.0, 0.5, 0.5, 1.0)
+
+
+def rk4_forward(x0, dur, K, th, off, env, rhs):
+    """Integrate the augmented system over all intervals and keep what the adjoint needs.
+
+    Parameters
+    ----------
+    x0 : ndarray, shape (n,)
+        Initial state.
+    dur : ndarray, shape (M,)
+        Interval durations :math:`h_i \\ge 0`.
+    K : int
+        Steps per interval.
+    th : ndarray
+        All parameters, concatenated; interval ``i`` uses ``th[off[i]:off[i + 1]]``.
+    off : ndarray of int, shape (M + 1,)
+        Parameter offsets.
+    env : object
+        Environment data handed to ``rhs``.
+    rhs : callable
+        ``rhs(i, x, theta_i, env) -> (f, L)``.
+
+    Returns
+    -------
+    xs : ndarray, shape (M K + 1, n)
+        States at the grid nodes; node ``i K + k`` is step ``k`` of interval ``i``.
+    stages : ndarray, shape (M K, 4, n)
+        The stage states :math:`X_j` of every step.
+    kf : ndarray, shape (M K, 4, n)
+        The stage derivatives :math:`k_j`.
+    kl : ndarray, shape (M K, 4)
+        The stage running costs :math:`\\ell_j`.
+    lint : ndarray, shape (M,)
+        The running-cost integral of each interval.
+    bad : int
+        ``-1`` if every value stayed finite, else the index of the first step
+        that produced a non-finite state or cost (the arrays are then filled
+        only up to it).
+    """
+    M = dur.shape[0]
+    n = x0.shape[0]
+    S = M * K
+    xs = np.empty((S + 1, n))
+    stages = np.empty((S, 4, n))
+    kf = np.empty((S, 4, n))
+    kl = np.empty((S, 4))
+    lint = np.zeros(M)
+    x = x0.copy()
+    xs[0] = x
+    for i in range(M):
+        dt = dur[i] / K
+        thi = th[off[i] : off[i + 1]]
+        for k in range(K):
+            s = i * K + k
+            xnew = x.copy()
+            qinc = 0.0
+            for j in range(4):
+                if j == 0:
+                    xj = x
+                else:
+                    xj = x + (RK4_C[j] * dt) * kf[s, j - 1]
+                fj, lj = rhs(i, xj, thi, env)
+                stages[s, j] = xj
+                kf[s, j] = fj
+                kl[s, j] = lj
+                xnew += (RK4_B[j] * dt) * kf[s, j]
+                qinc += RK4_B[j] * lj
+            x = xnew
+            lint[i] += dt * qinc
+            xs[s + 1] = x
+            if not (np.all(np.isfinite(x)) and np.isfinite(qinc)):
+                return xs, stages, kf, kl, lint, s
+    return xs, stages, kf, kl, lint, -1
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A simulated plan: the grid, the states on it, and the parts of the cost.
+
+    Attributes
+    ----------
+    t : ndarray, shape (M K + 1,)
+        Absolute time of each grid node (nodes of a zero-length interval share a time).
+    x : ndarray, shape (M K + 1, n)
+        State at each node.
+    interval : ndarray of int, shape (M K + 1,)
+        Interval whose behavior drives the step that starts at the node (the
+        last node belongs to the last interval).
+    running_cost : ndarray, shape (M,)
+        :math:`\\int_{\\tau_i}^{\\tau_{i+1}} L_i\\,dt` for each interval, as integrated.
+    switch_cost : float
+        :math:`\\sum_i \\Phi_i(\\theta_i, \\theta_{i-1})`.
+    terminal_cost : float
+        :math:`\\Psi(x(t_0 + \\Delta))`.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    interval: np.ndarray
+    running_cost: np.ndarray
+    switch_cost: float
+    terminal_cost: float
+
+    @property
+    def cost(self) -> float:
+        """The total cost :math:`J`."""
+        return float(self.running_cost.sum() + self.switch_cost + self.terminal_cost)
