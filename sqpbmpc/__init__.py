@@ -19,7 +19,10 @@ from .exceptions import (
 )
 from .layout import Layout
 from .problem import Behavior, Evaluation, RunningCost, SwitchCost, SwitchedProblem, TerminalCost
+from .hessian import DampedBFGS
+from .qp import available_qp_solvers, project_feasible, tolerance_options
 from .simulate import Trajectory
+from .sqp import STATUS_MESSAGES, SQPOptions, SQPResult, solve_sqp
 
 __version__ = "0.1.0"
 
@@ -33,6 +36,14 @@ __all__ = [
     "Gradient",
     "Trajectory",
     "Layout",
+    "solve_sqp",
+    "SQPOptions",
+    "SQPResult",
+    "STATUS_MESSAGES",
+    "DampedBFGS",
+    "available_qp_solvers",
+    "project_feasible",
+    "tolerance_options",
     "check_derivatives",
     "DerivativeCheck",
     "SQPBMPCError",

@@ -16,6 +16,7 @@ A :class:`SwitchedProblem` is immutable; the receding-horizon state lives in
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -255,12 +256,16 @@ class Evaluation:
         The simulated plan.
     gradient : Gradient or None
         The structured gradient with costates, if requested.
+    time_forward, time_backward : float
+        Seconds spent in the forward simulation and in the adjoint sweep.
     """
 
     fun: float
     grad: np.ndarray | None
     trajectory: Trajectory
     gradient: Gradient | None
+    time_forward: float = 0.0
+    time_backward: float = 0.0
 
 
 class SwitchedProblem:
@@ -591,6 +596,7 @@ class SwitchedProblem:
         edges = np.concatenate(([0.0], s, [self._horizon]))
         dur = np.diff(edges)
         K = self._K
+        t_start = time.perf_counter()
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             xs, stages, kf, kl, lint, bad = rk4_forward(x0, dur, K, th, self._off, env, self._rhs)
         if bad >= 0:
@@ -618,8 +624,10 @@ class SwitchedProblem:
         interval = np.minimum(np.arange(xs.shape[0]) // K, lay.n_intervals - 1)
         traj = Trajectory(times, xs, interval, lint, phi, psi)
         J = traj.cost
+        t_forward = time.perf_counter() - t_start
         if not gradient:
-            return Evaluation(J, None, traj, None)
+            return Evaluation(J, None, traj, None, t_forward)
+        t_start = time.perf_counter()
         lam_end = np.asarray(self._terminal.grad_x(x_end, env), dtype=float)
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             lam, gth, gdur = rk4_adjoint(stages, kf, kl, dur, K, th, self._off, env, self._jac, lam_end)
@@ -633,7 +641,7 @@ class SwitchedProblem:
             raise SimulationError("the adjoint sweep produced a non-finite gradient")
         structured = Gradient([gth[self._off[i] : self._off[i + 1]].copy() for i in range(lay.n_intervals)],
                               gs.copy(), gdur, lam)
-        return Evaluation(J, grad, traj, structured)
+        return Evaluation(J, grad, traj, structured, t_forward, time.perf_counter() - t_start)
 
     def _prepare(self, x0, t0, theta, tau) -> tuple[np.ndarray, float, np.ndarray]:
         t0 = self._validate_t0(t0)

@@ -1,0 +1,111 @@
+r"""Damped BFGS: a positive-definite Hessian approximation for a non-convex cost.
+
+With step :math:`s = z_{k+1} - z_k` and gradient change :math:`y = g_{k+1} - g_k`,
+Powell's damping (Nocedal & Wright, *Numerical Optimization*, 2nd ed.,
+Procedure 18.2) replaces :math:`y` by
+
+.. math::
+
+    r = \phi\, y + (1 - \phi) B s, \qquad
+    \phi = \begin{cases} 1 & s^T y \ge \eta\, s^T B s \\
+    \dfrac{(1 - \eta)\, s^T B s}{s^T B s - s^T y} & \text{otherwise,} \end{cases}
+
+(:math:`\eta = 0.2`) so that :math:`s^T r \ge \eta\, s^T B s > 0`, and updates
+
+.. math::
+
+    B_{k+1} = B_k - \frac{B s s^T B}{s^T B s} + \frac{r r^T}{s^T r},
+
+which stays symmetric positive definite. The initial matrix is diagonal,
+:math:`B_0 = \gamma\, \mathrm{diag}(1/D_j^2)`, with :math:`D_j` a typical scale of
+variable :math:`j` (its bound range, or the horizon for switch times), since
+``z`` mixes seconds and parameter units; before the first update it is
+rescaled so that it matches the observed curvature along :math:`s`,
+:math:`\gamma \leftarrow r^T r / s^T r` in the scaled variables (Nocedal & Wright
+eq. 6.20). When an update would lose positive definiteness numerically
+(non-finite entries, or a condition number above ``max_condition``), the
+matrix is reset to the scaled diagonal.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["DampedBFGS"]
+
+
+class DampedBFGS:
+    """Damped BFGS approximation of the Hessian of the cost over ``z``.
+
+    Parameters
+    ----------
+    scale : ndarray
+        Typical magnitude :math:`D_j` of each variable (positive).
+    gamma : float, default 1.0
+        Initial curvature in the scaled variables.
+    eta : float, default 0.2
+        Powell's damping threshold.
+    max_condition : float, default 1e12
+        Reset when the condition number exceeds this.
+    B : ndarray, optional
+        A starting matrix (warm start from a previous solve).
+    """
+
+    def __init__(self, scale: np.ndarray, gamma: float = 1.0, eta: float = 0.2,
+                 max_condition: float = 1e12, B: np.ndarray | None = None):
+        self.scale = np.asarray(scale, dtype=float)
+        self.gamma = float(gamma)
+        self.eta = float(eta)
+        self.max_condition = float(max_condition)
+        self.n_updates = 0
+        self.n_damped = 0
+        self.n_resets = 0
+        self._fresh = B is None
+        self.B = self.initial() if B is None else np.array(B, dtype=float)
+
+    def initial(self) -> np.ndarray:
+        """The scaled diagonal :math:`\\gamma\\,\\mathrm{diag}(1/D^2)`."""
+        return np.diag(self.gamma / self.scale**2)
+
+    def reset(self) -> None:
+        """Forget the curvature pairs; back to the scaled diagonal."""
+        self.B = self.initial()
+        self._fresh = True
+        self.n_resets += 1
+
+    def update(self, s: np.ndarray, y: np.ndarray) -> bool:
+        """Apply one damped update; returns False if the pair was skipped.
+
+        A pair is skipped when the step is zero or the data are not finite.
+        """
+        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(y))) or not np.any(s):
+            return False
+        if self._fresh:
+            # Shanno-Phua: match the diagonal's scale to the curvature along s.
+            ss, ys = s / self.scale, y * self.scale
+            sy = ss @ ys
+            if sy > 0.0:
+                self.gamma = float(np.clip((ys @ ys) / sy, 1e-8, 1e8))
+                self.B = self.initial()
+            self._fresh = False
+        Bs = self.B @ s
+        sBs = float(s @ Bs)
+        sy = float(s @ y)
+        if sBs <= 0.0 or not np.isfinite(sBs):
+            self.reset()
+            return False
+        if sy >= self.eta * sBs:
+            r = y
+        else:
+            phi = (1.0 - self.eta) * sBs / (sBs - sy)
+            r = phi * y + (1.0 - phi) * Bs
+            self.n_damped += 1
+        sr = float(s @ r)
+        Bn = self.B - np.outer(Bs, Bs) / sBs + np.outer(r, r) / sr
+        Bn = 0.5 * (Bn + Bn.T)
+        if not np.all(np.isfinite(Bn)) or np.linalg.cond(Bn) > self.max_condition:
+            self.reset()
+            return False
+        self.B = Bn
+        self.n_updates += 1
+        return True

@@ -1,0 +1,432 @@
+r"""The SQP over :math:`z = (\theta_0..\theta_N, \tau_1..\tau_N)`: one MPC step.
+
+Each iteration
+
+1. simulates forward and sweeps the adjoint backward: :math:`J(z)`, :math:`g = \nabla J(z)`;
+2. solves the convex QP of :mod:`sqpbmpc.qp` for the step :math:`d` with the
+   damped BFGS matrix :math:`B`, and projects :math:`z + d` exactly onto the
+   feasible set;
+3. backtracks along :math:`d` until the Armijo condition
+   :math:`J(z + \alpha d) \le J(z) + c_1 \alpha\, g^T d` holds (a non-finite
+   trial cost is a rejected step); the iterates stay feasible because the
+   feasible set is convex;
+4. updates :math:`B` by damped BFGS (:mod:`sqpbmpc.hessian`).
+
+It stops when the projected-gradient norm
+
+.. math::
+
+    \chi(z) = \| P_\Omega(z - g) - z \|_\infty
+
+(zero exactly at a KKT point of the bound- and order-constrained problem)
+falls below ``tol``, on a small step, or on the iteration or wall-time
+budget, and returns the best feasible iterate with a status saying why.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, fields
+from types import MappingProxyType
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from .exceptions import InvalidArgumentError, SimulationError
+from .hessian import DampedBFGS
+from .problem import Evaluation, SwitchedProblem
+from .qp import QPSubproblem, available_qp_solvers, project_feasible, resolve_backend, tolerance_options
+
+__all__ = ["SQPOptions", "SQPResult", "solve_sqp", "STATUS_MESSAGES"]
+
+#: Status codes of :class:`SQPResult` and their meaning.
+STATUS_MESSAGES = {
+    -1: "in progress (intermediate result handed to the callback)",
+    0: "converged: projected-gradient norm below tol",
+    1: "converged: step below step_tol",
+    2: "stopped: iteration budget max_iter reached",
+    3: "stopped: time budget max_time reached",
+    4: "stopped by the callback",
+    5: "stopped: no descent step found (line search and gradient step failed)",
+    6: "failed: the initial plan could not be simulated",
+}
+
+
+@dataclass(frozen=True)
+class SQPOptions:
+    """Settings of :func:`solve_sqp` (frozen; a misspelled field fails at once)."""
+
+    #: Stop when the projected-gradient norm is at most this.
+    tol: float = 1e-6
+    #: Largest number of SQP iterations.
+    max_iter: int = 200
+    #: Wall-time budget in seconds (real-time use); the best iterate so far is returned.
+    max_time: float = math.inf
+    #: Stop when the accepted step is at most this (infinity norm).
+    step_tol: float = 1e-12
+    #: Armijo sufficient-decrease constant :math:`c_1`.
+    armijo: float = 1e-4
+    #: Backtracking factor of the line search.
+    backtrack: float = 0.5
+    #: Largest number of backtracking steps per line search.
+    max_backtracks: int = 40
+    #: Tolerance passed to the QP backend (mapped to its own option names); None keeps its defaults.
+    qp_tol: float | None = 1e-10
+    #: Further options passed verbatim to the QP backend.
+    qp_options: Mapping[str, Any] = field(default_factory=dict)
+    #: Backends tried, in order, when the chosen one fails (those not installed are skipped).
+    qp_fallbacks: tuple[str, ...] = ("clarabel", "osqp")
+    #: Bound on each component of a QP step.
+    max_step: float = 1e4
+    #: Powell damping threshold :math:`\\eta` of the BFGS update.
+    bfgs_damping: float = 0.2
+    #: Reset BFGS when its condition number exceeds this.
+    bfgs_max_condition: float = 1e12
+
+    def __post_init__(self):
+        positive = ("tol", "max_time", "armijo", "max_step", "bfgs_max_condition")
+        for name in positive:
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not v > 0 or math.isnan(v):
+                raise InvalidArgumentError(f"SQPOptions.{name} must be a positive number, got {v!r}")
+        if not (0.0 < self.backtrack < 1.0):
+            raise InvalidArgumentError(f"SQPOptions.backtrack must lie in (0, 1), got {self.backtrack!r}")
+        if not (0.0 < self.armijo < 0.5):
+            raise InvalidArgumentError(f"SQPOptions.armijo must lie in (0, 0.5), got {self.armijo!r}")
+        if not (0.0 < self.bfgs_damping < 1.0):
+            raise InvalidArgumentError(f"SQPOptions.bfgs_damping must lie in (0, 1), got {self.bfgs_damping!r}")
+        if not (self.step_tol >= 0.0):
+            raise InvalidArgumentError(f"SQPOptions.step_tol must be >= 0, got {self.step_tol!r}")
+        for name in ("max_iter", "max_backtracks"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise InvalidArgumentError(f"SQPOptions.{name} must be a non-negative integer, got {v!r}")
+        if self.qp_tol is not None and not self.qp_tol > 0:
+            raise InvalidArgumentError(f"SQPOptions.qp_tol must be positive or None, got {self.qp_tol!r}")
+        object.__setattr__(self, "qp_options", MappingProxyType(dict(self.qp_options)))
+        object.__setattr__(self, "qp_fallbacks", tuple(self.qp_fallbacks))
+
+    def replace(self, **changes) -> "SQPOptions":
+        """A copy with some fields changed."""
+        known = {f.name for f in fields(self)}
+        unknown = set(changes) - known
+        if unknown:
+            raise InvalidArgumentError(f"unknown SQPOptions field(s): {sorted(unknown)}")
+        return SQPOptions(**{**{f.name: getattr(self, f.name) for f in fields(self)}, **changes})
+
+
+@dataclass
+class SQPResult:
+    """Outcome of :func:`solve_sqp`, read like :class:`scipy.optimize.OptimizeResult`.
+
+    Attributes
+    ----------
+    theta : list of ndarray
+        Optimized parameters of every interval.
+    tau : ndarray
+        Optimized absolute switch times.
+    fun : float
+        Cost at the returned plan.
+    x : ndarray
+        The returned plan as one vector ``(theta, tau)`` with absolute switch times.
+    jac : ndarray
+        :math:`\\nabla J` at ``x``.
+    success : bool
+        Whether a convergence test was met (status 0 or 1).
+    status : int
+        See :data:`STATUS_MESSAGES`.
+    message : str
+        Why the solver stopped, plus notes on recoveries.
+    nit : int
+        SQP iterations.
+    nfev, njev : int
+        Cost evaluations (line-search trials included) and gradient evaluations.
+    kkt_residual : float
+        Projected-gradient norm :math:`\\chi` at the returned plan.
+    max_qp_violation : float
+        Largest constraint violation of any point a QP backend returned, before projection.
+    qp_failures : int
+        QP solves that failed (the fallback then took over).
+    qp_solves : int
+        QP solves attempted.
+    fallbacks : list of str
+        Which fallback produced each recovered step (a backend name or ``"gradient"``).
+    hessian : ndarray
+        The final BFGS matrix (to warm-start the next solve).
+    time_simulation, time_adjoint, time_qp, time_total : float
+        Seconds spent in forward simulations, adjoint sweeps, QP backends, and overall.
+    trajectory : Trajectory
+        The simulated returned plan.
+    """
+
+    theta: list
+    tau: np.ndarray
+    fun: float
+    x: np.ndarray
+    jac: np.ndarray
+    success: bool
+    status: int
+    message: str
+    nit: int
+    nfev: int
+    njev: int
+    kkt_residual: float
+    max_qp_violation: float
+    qp_failures: int
+    qp_solves: int
+    fallbacks: list
+    hessian: np.ndarray
+    time_simulation: float
+    time_adjoint: float
+    time_qp: float
+    time_total: float
+    trajectory: Any = None
+    z: np.ndarray = None  # relative decision vector (theta, tau - t0)
+
+    def __repr__(self) -> str:
+        return (f"SQPResult(status={self.status}, success={self.success}, fun={self.fun:.10g}, "
+                f"nit={self.nit}, kkt_residual={self.kkt_residual:.3e}, message={self.message!r})")
+
+
+@dataclass
+class _Counters:
+    nfev: int = 0
+    njev: int = 0
+    t_sim: float = 0.0
+    t_adj: float = 0.0
+    t_qp: float = 0.0
+    qp_solves: int = 0
+    qp_failures: int = 0
+    max_violation: float = 0.0
+    fallbacks: list = field(default_factory=list)
+
+
+def _variable_scale(problem: SwitchedProblem) -> np.ndarray:
+    """Typical magnitude of each variable: bound range (or 1), the horizon for switch times."""
+    rng = problem.params_upper - problem.params_lower
+    th = np.where(np.isfinite(rng) & (rng > 0), rng, 1.0)
+    return np.concatenate((th, np.full(problem.n_switches, problem.horizon)))
+
+
+def solve_sqp(
+    problem: SwitchedProblem,
+    x0,
+    t0: float,
+    theta0,
+    tau0,
+    env: Any = None,
+    qp_solver: str | Callable = "osqp",
+    options: SQPOptions | None = None,
+    *,
+    hessian: np.ndarray | SQPResult | None = None,
+    callback: Callable[[SQPResult], None] | None = None,
+    min_first_interval: float = 0.0,
+) -> SQPResult:
+    r"""Optimize the parameters and switch times of a plan by SQP.
+
+    Parameters
+    ----------
+    problem : SwitchedProblem
+        The switched problem.
+    x0 : array_like
+        State at the start of the horizon.
+    t0 : float
+        Start of the horizon.
+    theta0 : sequence of N + 1 array_like
+        Initial parameters (clipped into the bounds if outside).
+    tau0 : array_like, shape (N,)
+        Initial absolute switch times (projected onto the ordered set if needed).
+    env : object, optional
+        Environment data :math:`O(t_0)`, frozen during the solve.
+    qp_solver : str or callable, default "osqp"
+        A name in :data:`qpsolvers.available_solvers`, or a callable
+        ``backend(problem: qpsolvers.Problem) -> qpsolvers.Solution``.
+    options : SQPOptions, optional
+        Settings.
+    hessian : ndarray or SQPResult, optional
+        Initial BFGS matrix (warm start), or a previous result whose matrix to use.
+    callback : callable, optional
+        ``callback(intermediate_result)`` after every iteration with an
+        :class:`SQPResult` of the current iterate; raising :class:`StopIteration`
+        stops cleanly (status 4).
+    min_first_interval : float, default 0
+        Lower bound on :math:`\tau_1 - t_0`, so that the behavior applied now
+        runs for at least this long.
+
+    Returns
+    -------
+    SQPResult
+        The best feasible plan found, with the reason for stopping.
+
+    Raises
+    ------
+    InvalidArgumentError, ProblemDefinitionError
+        For invalid inputs (shapes, non-finite values, unknown options).
+    UnknownSolverError
+        For a backend name that is not installed.
+    """
+    t_start = time.perf_counter()
+    options = SQPOptions() if options is None else options
+    if not isinstance(options, SQPOptions):
+        raise InvalidArgumentError(f"options must be an SQPOptions, not {type(options).__name__}")
+    if not isinstance(problem, SwitchedProblem):
+        raise InvalidArgumentError(f"problem must be a SwitchedProblem, not {type(problem).__name__}")
+    solver, backend = resolve_backend(qp_solver)
+    t0 = problem._validate_t0(t0)
+    x0 = problem.validate_state(x0)
+    lay = problem.layout
+    nt, N, H = lay.n_theta, lay.n_switches, problem.horizon
+    try:
+        min_first_interval = float(min_first_interval)
+    except (TypeError, ValueError) as exc:
+        raise InvalidArgumentError(f"min_first_interval must be a number, got {min_first_interval!r}") from exc
+    if not (0.0 <= min_first_interval <= H):
+        raise InvalidArgumentError(f"min_first_interval must lie in [0, horizon = {H}], got {min_first_interval}")
+    s_lo = min_first_interval if N else 0.0
+    theta_flat = problem.validate_theta(theta0)
+    tau_arr = np.atleast_1d(np.asarray(tau0, dtype=float)) if N else np.zeros(0)
+    if tau_arr.shape != (N,) or not np.all(np.isfinite(tau_arr)):
+        raise InvalidArgumentError(f"tau0 must be {N} finite switch times, got {tau0!r}")
+    lb, ub = problem.params_lower, problem.params_upper
+    z = project_feasible(np.concatenate((theta_flat, tau_arr - t0)), lb, ub, nt, s_lo, H)
+    n = z.size
+
+    if isinstance(hessian, SQPResult):
+        hessian = hessian.hessian
+    if hessian is not None:
+        hessian = np.asarray(hessian, dtype=float)
+        if hessian.shape != (n, n) or not np.all(np.isfinite(hessian)):
+            raise InvalidArgumentError(f"hessian must be a finite ({n}, {n}) matrix")
+    bfgs = DampedBFGS(_variable_scale(problem), eta=options.bfgs_damping,
+                      max_condition=options.bfgs_max_condition, B=hessian)
+    qp = QPSubproblem(nt, N, lb, ub, s_lo, H, max_step=options.max_step)
+    chain = [(solver, backend)] + [(f, None) for f in options.qp_fallbacks
+                                   if f != solver and f in available_qp_solvers()]
+    qp_opts = {name: {**tolerance_options(name, options.qp_tol), **options.qp_options}
+               if name == solver else tolerance_options(name, options.qp_tol) for name, _ in chain}
+    cnt = _Counters()
+
+    def evaluate(w, grad):
+        ev = problem.evaluate(x0, t0, w, env, gradient=grad)
+        cnt.nfev += 1
+        cnt.njev += int(grad)
+        cnt.t_sim += ev.time_forward
+        cnt.t_adj += ev.time_backward
+        return ev
+
+    def project(w):
+        return project_feasible(w, lb, ub, nt, s_lo, H)
+
+    def chi(w, g):
+        return float(np.max(np.abs(project(w - g) - w), initial=0.0))
+
+    def result(w, ev, status, nit, note=""):
+        th = lay.unpack_theta(w)
+        tau = t0 + w[nt:]
+        msg = STATUS_MESSAGES[status] + (f"; {note}" if note else "")
+        g = ev.grad if ev is not None and ev.grad is not None else np.full(n, np.nan)
+        return SQPResult(
+            theta=th, tau=tau, fun=ev.fun if ev is not None else math.nan,
+            x=np.concatenate((w[:nt], tau)), jac=g, success=status in (0, 1), status=status,
+            message=msg, nit=nit, nfev=cnt.nfev, njev=cnt.njev,
+            kkt_residual=chi(w, g) if ev is not None else math.inf,
+            max_qp_violation=cnt.max_violation, qp_failures=cnt.qp_failures, qp_solves=cnt.qp_solves,
+            fallbacks=list(cnt.fallbacks), hessian=bfgs.B.copy(), time_simulation=cnt.t_sim,
+            time_adjoint=cnt.t_adj, time_qp=cnt.t_qp, time_total=time.perf_counter() - t_start,
+            trajectory=ev.trajectory if ev is not None else None, z=w.copy(),
+        )
+
+    try:
+        ev = evaluate(z, True)
+    except SimulationError as exc:
+        return result(z, None, 6, 0, str(exc))
+
+    notes: list[str] = []
+    status = 2
+    nit = 0
+    while nit < options.max_iter:
+        g = ev.grad
+        if chi(z, g) <= options.tol:
+            status = 0
+            break
+        if time.perf_counter() - t_start >= options.max_time:
+            status = 3
+            break
+        d = _qp_step(qp, bfgs.B, g, z, chain, qp_opts, cnt, project)
+        accepted = None
+        if d is not None and g @ d < 0.0:
+            accepted = _line_search(evaluate, project, z, ev.fun, g, d, options, t_start)
+        if accepted is None:
+            # The QP step failed or gave no decrease: reset the curvature and try a
+            # projected-gradient step, the safe first-order fallback.
+            bfgs.reset()
+            d = project(z - g / np.diag(bfgs.B)) - z
+            if d is not None and g @ d < 0.0:
+                accepted = _line_search(evaluate, project, z, ev.fun, g, d, options, t_start)
+            if accepted is None:
+                status = 5
+                break
+            cnt.fallbacks.append("gradient")
+        alpha, z_new, f_new = accepted
+        try:
+            ev_new = evaluate(z_new, True)
+        except SimulationError:  # the line search already simulated this point
+            status = 5
+            break
+        step = z_new - z
+        bfgs.update(step, ev_new.grad - g)
+        z, ev = z_new, ev_new
+        nit += 1
+        if callback is not None:
+            try:
+                callback(result(z, ev, -1, nit))
+            except StopIteration:
+                status = 4
+                break
+        if np.max(np.abs(step)) <= options.step_tol:
+            status = 1
+            break
+    else:
+        if chi(z, ev.grad) <= options.tol:
+            status = 0
+    if cnt.qp_failures:
+        notes.append(f"{cnt.qp_failures} of {cnt.qp_solves} QP solves failed and were recovered")
+    return result(z, ev, status, nit, "; ".join(notes))
+
+
+def _qp_step(qp, B, g, z, chain, qp_opts, cnt, project):
+    """A feasible step from the first backend of the chain that succeeds, or None."""
+    for k, (name, backend) in enumerate(chain):
+        step = qp.solve(B, g, z, name, backend, qp_opts[name])
+        cnt.qp_solves += 1
+        cnt.t_qp += step.time
+        if step.found:
+            cnt.max_violation = max(cnt.max_violation, step.violation)
+            if k:
+                cnt.fallbacks.append(name)
+            return project(z + step.d) - z
+        cnt.qp_failures += 1
+    return None
+
+
+def _line_search(evaluate, project, z, f0, g, d, options, t_start):
+    """Backtracking Armijo search along ``d``; a non-finite trial is a rejected step.
+
+    Trial points are projected again, so that rounding in ``z + alpha d`` cannot
+    move them off the feasible set by an ulp.
+    """
+    slope = float(g @ d)
+    alpha = 1.0
+    for _ in range(options.max_backtracks + 1):
+        trial = project(z + alpha * d)
+        try:
+            f = evaluate(trial, False).fun
+        except SimulationError:
+            f = math.inf
+        if f <= f0 + options.armijo * alpha * slope:
+            return alpha, trial, f
+        if time.perf_counter() - t_start >= options.max_time:
+            return None
+        alpha *= options.backtrack
+    return None
