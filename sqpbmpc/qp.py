@@ -139,7 +139,7 @@ def isotonic_projection(y: np.ndarray) -> np.ndarray:
 
 
 def project_feasible(z: np.ndarray, lb: np.ndarray, ub: np.ndarray, n_theta: int,
-                     s_lo: float, s_hi: float) -> np.ndarray:
+                     s_lo: float, s_hi: float, snap: np.ndarray | float = 0.0) -> np.ndarray:
     r"""Exact Euclidean projection onto the parameter box and the ordered switch times.
 
     The parameters are clipped to ``[lb, ub]``; the switch times are projected
@@ -149,12 +149,27 @@ def project_feasible(z: np.ndarray, lb: np.ndarray, ub: np.ndarray, n_theta: int
     The result satisfies every bound and ordering constraint with no rounding
     slack: clipping returns the bound itself and the pooled values are
     non-decreasing by construction.
+
+    With ``snap > 0`` (a scalar or one value per component of ``z``), values
+    within ``snap`` of a bound are set onto it and switch times within
+    ``snap`` of their predecessor are set equal to it. Interior-point backends
+    return points a hair inside an active constraint; snapping identifies the
+    active set, so that bounds active at the optimum are hit exactly.
     """
+    snap = np.broadcast_to(np.asarray(snap, dtype=float), z.shape)
     out = np.empty_like(z)
-    out[:n_theta] = np.minimum(np.maximum(z[:n_theta], lb), ub)
+    th = np.minimum(np.maximum(z[:n_theta], lb), ub)
+    sn = snap[:n_theta]
+    th = np.where(th - lb <= sn, lb, np.where(ub - th <= sn, ub, th))
+    out[:n_theta] = th
     s = z[n_theta:]
     if s.size:
         s = np.minimum(np.maximum(isotonic_projection(s), s_lo), s_hi)
+        ss = snap[n_theta:]
+        s = np.where(s - s_lo <= ss, s_lo, np.where(s_hi - s <= ss, s_hi, s))
+        for k in range(1, s.size):
+            if s[k] - s[k - 1] <= ss[k]:
+                s[k] = s[k - 1]
         out[n_theta:] = np.maximum.accumulate(s)
     return out
 

@@ -79,6 +79,9 @@ class SQPOptions:
     qp_fallbacks: tuple[str, ...] = ("clarabel", "osqp")
     #: Bound on each component of a QP step.
     max_step: float = 1e4
+    #: Points of a QP step within this (relative to each variable's scale) of a bound or of the
+    #: previous switch time are set onto it, so that active constraints are hit exactly.
+    active_tol: float = 1e-9
     #: Powell damping threshold :math:`\\eta` of the BFGS update.
     bfgs_damping: float = 0.2
     #: Reset BFGS when its condition number exceeds this.
@@ -96,6 +99,8 @@ class SQPOptions:
             raise InvalidArgumentError(f"SQPOptions.armijo must lie in (0, 0.5), got {self.armijo!r}")
         if not (0.0 < self.bfgs_damping < 1.0):
             raise InvalidArgumentError(f"SQPOptions.bfgs_damping must lie in (0, 1), got {self.bfgs_damping!r}")
+        if not (self.active_tol >= 0.0):
+            raise InvalidArgumentError(f"SQPOptions.active_tol must be >= 0, got {self.active_tol!r}")
         if not (self.step_tol >= 0.0):
             raise InvalidArgumentError(f"SQPOptions.step_tol must be >= 0, got {self.step_tol!r}")
         for name in ("max_iter", "max_backtracks"):
@@ -315,8 +320,10 @@ def solve_sqp(
         cnt.t_adj += ev.time_backward
         return ev
 
-    def project(w):
-        return project_feasible(w, lb, ub, nt, s_lo, H)
+    snap = options.active_tol * _variable_scale(problem)
+
+    def project(w, snap_active=False):
+        return project_feasible(w, lb, ub, nt, s_lo, H, snap if snap_active else 0.0)
 
     def chi(w, g):
         return float(np.max(np.abs(project(w - g) - w), initial=0.0))
@@ -405,7 +412,7 @@ def _qp_step(qp, B, g, z, chain, qp_opts, cnt, project):
             cnt.max_violation = max(cnt.max_violation, step.violation)
             if k:
                 cnt.fallbacks.append(name)
-            return project(z + step.d) - z
+            return project(z + step.d, snap_active=True) - z
         cnt.qp_failures += 1
     return None
 
