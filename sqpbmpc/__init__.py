@@ -8,6 +8,7 @@ adjoint gradients, a damped BFGS Hessian and QP subproblems solved through
 """
 
 from .adjoint import Gradient
+from .closedloop import ClosedLoopLog, simulate_closed_loop
 from .derivatives import DerivativeCheck, check_derivatives
 from .exceptions import (
     InvalidArgumentError,
@@ -18,6 +19,7 @@ from .exceptions import (
     UnknownSolverError,
 )
 from .layout import Layout
+from .mpc import MPCController, MPCStep
 from .problem import Behavior, Evaluation, RunningCost, SwitchCost, SwitchedProblem, TerminalCost
 from .hessian import DampedBFGS
 from .qp import available_qp_solvers, project_feasible, tolerance_options
@@ -37,6 +39,10 @@ __all__ = [
     "Trajectory",
     "Layout",
     "solve_sqp",
+    "MPCController",
+    "MPCStep",
+    "simulate_closed_loop",
+    "ClosedLoopLog",
     "SQPOptions",
     "SQPResult",
     "STATUS_MESSAGES",

@@ -1,0 +1,176 @@
+r"""Closed-loop simulation: the controller against the true plant.
+
+Every control period the sensor is read at the current state, the controller
+plans, and the applied behavior :math:`\dot x = f_i(x, \theta_i)` is integrated
+over :math:`[t, t + dt]` by RK4 with ``substeps`` fine steps. The
+closed-loop cost is :math:`\int L_i(x, \theta_i, O(t))\,dt` along the true
+trajectory (same quadrature), and collisions are checked at every fine step.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from .exceptions import InvalidArgumentError
+from .mpc import MPCController
+
+__all__ = ["ClosedLoopLog", "simulate_closed_loop"]
+
+
+@dataclass
+class ClosedLoopLog:
+    """Everything a closed-loop run produced.
+
+    Attributes
+    ----------
+    rows : list of dict
+        One row per MPC step: ``t``, the state, the applied behavior and
+        parameters, the planned switch times, the SQP's cost, iterations,
+        evaluations, solve time, status, KKT residual, QP violation and clearance.
+    t, x : ndarray
+        The fine closed-loop trajectory.
+    plans : list of (float, ndarray, ndarray)
+        ``(t, planned grid times, planned states)`` at every step.
+    closed_loop_cost : float
+        :math:`\\int L\\,dt` along the true trajectory.
+    collision : bool
+        Whether the clearance ever fell below the robot radius.
+    min_clearance : float
+        Smallest clearance along the fine trajectory (``inf`` without obstacles).
+    stopped_early : bool
+        Whether the ``stop`` test ended the run before its duration.
+    max_constraint_violation : float
+        Largest violation of ordering or bounds by any returned plan (0 when exact).
+    """
+
+    rows: list = field(default_factory=list)
+    t: np.ndarray = None
+    x: np.ndarray = None
+    plans: list = field(default_factory=list)
+    closed_loop_cost: float = 0.0
+    collision: bool = False
+    min_clearance: float = np.inf
+    stopped_early: bool = False
+    max_constraint_violation: float = 0.0
+
+    def column(self, name: str) -> np.ndarray:
+        """One column of the step log as an array."""
+        return np.array([r[name] for r in self.rows])
+
+
+def _plan_violation(problem, t, theta, tau) -> float:
+    th = np.concatenate(theta) if theta else np.zeros(0)
+    v = max(0.0, float(np.max(problem.params_lower - th, initial=0.0)),
+            float(np.max(th - problem.params_upper, initial=0.0)))
+    if tau.size:
+        v = max(v, t - tau[0], tau[-1] - (t + problem.horizon), float(np.max(-np.diff(tau), initial=0.0)))
+    return v
+
+
+def simulate_closed_loop(controller: MPCController, x0, t0: float, duration: float,
+                         sense: Callable[[np.ndarray], Any] = lambda x: None,
+                         clearance: Callable[[np.ndarray], float] | None = None,
+                         robot_radius: float = 0.0, stop: Callable[[float, np.ndarray], bool] | None = None,
+                         substeps: int = 20, progress: Callable[[int, int], None] | None = None,
+                         keep_plans: bool = True) -> ClosedLoopLog:
+    """Run the receding-horizon loop on the true plant.
+
+    Parameters
+    ----------
+    controller : MPCController
+        The controller (its state is advanced).
+    x0 : array_like
+        Initial state.
+    t0 : float
+        Initial time.
+    duration : float
+        Length of the run (s).
+    sense : callable
+        ``sense(x) -> env``, read at every step.
+    clearance : callable, optional
+        ``clearance(p) -> float``, distance to the nearest obstacle, for collision checks.
+    robot_radius : float
+        Collision when the clearance falls below this.
+    stop : callable, optional
+        ``stop(t, x) -> bool``, checked after every step (e.g. goal reached).
+    substeps : int
+        RK4 steps per control period for the true plant.
+    progress : callable, optional
+        ``progress(step, total)`` after every step.
+    keep_plans : bool
+        Keep the predicted trajectory of every step (for plots).
+
+    Returns
+    -------
+    ClosedLoopLog
+    """
+    if not isinstance(controller, MPCController):
+        raise InvalidArgumentError("controller must be an MPCController")
+    P = controller.problem
+    x = P.validate_state(x0)
+    dt = controller.dt
+    n_steps = int(round(duration / dt))
+    if n_steps < 1:
+        raise InvalidArgumentError(f"duration must cover at least one control period, got {duration}")
+    if not (isinstance(substeps, (int, np.integer)) and substeps >= 1):
+        raise InvalidArgumentError(f"substeps must be a positive integer, got {substeps!r}")
+    log = ClosedLoopLog()
+    ts, xs = [t0], [x.copy()]
+    h = dt / substeps
+    for k in range(n_steps):
+        t = t0 + k * dt
+        env = sense(x)
+        tic = time.perf_counter()
+        step = controller.step(x, t, env)
+        solve_time = time.perf_counter() - tic
+        beh = P.behaviors[step.behavior]
+        cost_fn = P.running_costs[step.behavior].fun
+        th = step.theta
+        res = step.result
+        viol = _plan_violation(P, t, step.plan_theta, step.plan_tau)
+        log.max_constraint_violation = max(log.max_constraint_violation, viol)
+        clr = clearance(x) if clearance is not None else np.inf
+        log.rows.append(dict(
+            step=k, t=t, x=x.copy(), behavior=step.behavior, theta=th.copy(),
+            tau=step.plan_tau.copy(), predicted_cost=res.fun if res is not None else np.nan,
+            nit=res.nit if res is not None else 0, nfev=res.nfev if res is not None else 0,
+            njev=res.njev if res is not None else 0, solve_time=solve_time,
+            status=res.status if res is not None else -2, ok=step.ok,
+            kkt_residual=res.kkt_residual if res is not None else np.inf,
+            qp_violation=res.max_qp_violation if res is not None else 0.0,
+            qp_failures=res.qp_failures if res is not None else 0,
+            plan_violation=viol, clearance=clr, message=step.message,
+        ))
+        if keep_plans and res is not None and res.trajectory is not None:
+            log.plans.append((t, res.trajectory.t, res.trajectory.x))
+        # The true plant under the applied behavior, RK4 with fine steps.
+        for _ in range(substeps):
+            k1 = beh.dynamics(x, th)
+            k2 = beh.dynamics(x + 0.5 * h * k1, th)
+            k3 = beh.dynamics(x + 0.5 * h * k2, th)
+            k4 = beh.dynamics(x + h * k3, th)
+            l1 = cost_fn(x, th, env)
+            l2 = cost_fn(x + 0.5 * h * k1, th, env)
+            l3 = cost_fn(x + 0.5 * h * k2, th, env)
+            l4 = cost_fn(x + h * k3, th, env)
+            x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+            log.closed_loop_cost += (h / 6.0) * (l1 + 2 * l2 + 2 * l3 + l4)
+            ts.append(ts[-1] + h)
+            xs.append(x.copy())
+            if clearance is not None:
+                c = clearance(x)
+                log.min_clearance = min(log.min_clearance, c)
+                if c < robot_radius:
+                    log.collision = True
+        if progress is not None:
+            progress(k + 1, n_steps)
+        if stop is not None and stop(t + dt, x):
+            log.stopped_early = True
+            break
+    log.t = np.array(ts)
+    log.x = np.array(xs)
+    return log
