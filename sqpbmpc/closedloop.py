@@ -33,6 +33,9 @@ class ClosedLoopLog:
         evaluations, solve time, status, KKT residual, QP violation and clearance.
     t, x : ndarray
         The fine closed-loop trajectory.
+    sample_step : ndarray of int
+        For each fine sample, the MPC step whose behavior drove the robot
+        into it (0 for the initial state).
     plans : list of (float, ndarray, ndarray)
         ``(t, planned grid times, planned states)`` at every step.
     closed_loop_cost : float
@@ -50,6 +53,7 @@ class ClosedLoopLog:
     rows: list = field(default_factory=list)
     t: np.ndarray = None
     x: np.ndarray = None
+    sample_step: np.ndarray = None
     plans: list = field(default_factory=list)
     closed_loop_cost: float = 0.0
     collision: bool = False
@@ -119,7 +123,7 @@ def simulate_closed_loop(controller: MPCController, x0, t0: float, duration: flo
     if not (isinstance(substeps, (int, np.integer)) and substeps >= 1):
         raise InvalidArgumentError(f"substeps must be a positive integer, got {substeps!r}")
     log = ClosedLoopLog()
-    ts, xs = [t0], [x.copy()]
+    ts, xs, owner = [t0], [x.copy()], [0]
     h = dt / substeps
     for k in range(n_steps):
         t = t0 + k * dt
@@ -161,6 +165,7 @@ def simulate_closed_loop(controller: MPCController, x0, t0: float, duration: flo
             log.closed_loop_cost += (h / 6.0) * (l1 + 2 * l2 + 2 * l3 + l4)
             ts.append(ts[-1] + h)
             xs.append(x.copy())
+            owner.append(k)
             if clearance is not None:
                 c = clearance(x)
                 log.min_clearance = min(log.min_clearance, c)
@@ -173,4 +178,5 @@ def simulate_closed_loop(controller: MPCController, x0, t0: float, duration: flo
             break
     log.t = np.array(ts)
     log.x = np.array(xs)
+    log.sample_step = np.array(owner)
     return log

@@ -22,9 +22,15 @@ variable :math:`j` (its bound range, or the horizon for switch times), since
 ``z`` mixes seconds and parameter units; before the first update it is
 rescaled so that it matches the observed curvature along :math:`s`,
 :math:`\gamma \leftarrow r^T r / s^T r` in the scaled variables (Nocedal & Wright
-eq. 6.20). When an update would lose positive definiteness numerically
-(non-finite entries, or a condition number above ``max_condition``), the
-matrix is reset to the scaled diagonal.
+eq. 6.20).
+
+Directions in which the cost does not change at all (the parameters of a
+zero-length interval, the scaling symmetry of the orbit field) see
+:math:`y = 0` along :math:`s`, and repeated updates drive their curvature to
+zero. To keep the QP well conditioned for every backend, the eigenvalues of
+the updated matrix are floored at :math:`\lambda_{\max} / \kappa_{\max}`
+(``max_condition``); the matrix is reset to the scaled diagonal only when an
+update is not finite.
 """
 
 from __future__ import annotations
@@ -35,7 +41,7 @@ __all__ = ["DampedBFGS"]
 
 
 class DampedBFGS:
-    """Damped BFGS approximation of the Hessian of the cost over ``z``.
+    r"""Damped BFGS approximation of the Hessian of the cost over ``z``.
 
     Parameters
     ----------
@@ -45,14 +51,15 @@ class DampedBFGS:
         Initial curvature in the scaled variables.
     eta : float, default 0.2
         Powell's damping threshold.
-    max_condition : float, default 1e12
-        Reset when the condition number exceeds this.
+    max_condition : float, default 1e8
+        Largest condition number kept; smaller eigenvalues are raised to
+        :math:`\lambda_{\max} / \kappa_{\max}`.
     B : ndarray, optional
         A starting matrix (warm start from a previous solve).
     """
 
     def __init__(self, scale: np.ndarray, gamma: float = 1.0, eta: float = 0.2,
-                 max_condition: float = 1e12, B: np.ndarray | None = None):
+                 max_condition: float = 1e8, B: np.ndarray | None = None):
         self.scale = np.asarray(scale, dtype=float)
         self.gamma = float(gamma)
         self.eta = float(eta)
@@ -60,6 +67,7 @@ class DampedBFGS:
         self.n_updates = 0
         self.n_damped = 0
         self.n_resets = 0
+        self.n_floored = 0
         self._fresh = B is None
         self.B = self.initial() if B is None else np.array(B, dtype=float)
 
@@ -103,9 +111,15 @@ class DampedBFGS:
         sr = float(s @ r)
         Bn = self.B - np.outer(Bs, Bs) / sBs + np.outer(r, r) / sr
         Bn = 0.5 * (Bn + Bn.T)
-        if not np.all(np.isfinite(Bn)) or np.linalg.cond(Bn) > self.max_condition:
+        if not np.all(np.isfinite(Bn)):
             self.reset()
             return False
+        lam, V = np.linalg.eigh(Bn)
+        floor = lam[-1] / self.max_condition
+        if lam[0] < floor:
+            Bn = (V * np.maximum(lam, floor)) @ V.T
+            Bn = 0.5 * (Bn + Bn.T)
+            self.n_floored += 1
         self.B = Bn
         self.n_updates += 1
         return True

@@ -79,13 +79,16 @@ class SQPOptions:
     qp_fallbacks: tuple[str, ...] = ("clarabel", "osqp")
     #: Bound on each component of a QP step.
     max_step: float = 1e4
+    #: A backend point violating the QP's constraints by more than this (relative to each
+    #: variable's scale) counts as a failed solve and the fallback takes over.
+    qp_violation_tol: float = 1e-6
     #: Points of a QP step within this (relative to each variable's scale) of a bound or of the
     #: previous switch time are set onto it, so that active constraints are hit exactly.
     active_tol: float = 1e-9
     #: Powell damping threshold :math:`\\eta` of the BFGS update.
     bfgs_damping: float = 0.2
-    #: Reset BFGS when its condition number exceeds this.
-    bfgs_max_condition: float = 1e12
+    #: Largest condition number of the BFGS matrix (smaller eigenvalues are raised).
+    bfgs_max_condition: float = 1e8
 
     def __post_init__(self):
         positive = ("tol", "max_time", "armijo", "max_step", "bfgs_max_condition")
@@ -99,6 +102,8 @@ class SQPOptions:
             raise InvalidArgumentError(f"SQPOptions.armijo must lie in (0, 0.5), got {self.armijo!r}")
         if not (0.0 < self.bfgs_damping < 1.0):
             raise InvalidArgumentError(f"SQPOptions.bfgs_damping must lie in (0, 1), got {self.bfgs_damping!r}")
+        if not (self.qp_violation_tol > 0.0):
+            raise InvalidArgumentError(f"SQPOptions.qp_violation_tol must be > 0, got {self.qp_violation_tol!r}")
         if not (self.active_tol >= 0.0):
             raise InvalidArgumentError(f"SQPOptions.active_tol must be >= 0, got {self.active_tol!r}")
         if not (self.step_tol >= 0.0):
@@ -321,6 +326,7 @@ def solve_sqp(
         return ev
 
     snap = options.active_tol * _variable_scale(problem)
+    viol_tol = options.qp_violation_tol * float(np.max(_variable_scale(problem), initial=1.0))
 
     def project(w, snap_active=False):
         return project_feasible(w, lb, ub, nt, s_lo, H, snap if snap_active else 0.0)
@@ -360,7 +366,7 @@ def solve_sqp(
         if time.perf_counter() - t_start >= options.max_time:
             status = 3
             break
-        d = _qp_step(qp, bfgs.B, g, z, chain, qp_opts, cnt, project)
+        d = _qp_step(qp, bfgs.B, g, z, chain, qp_opts, cnt, project, viol_tol)
         accepted = None
         if d is not None and g @ d < 0.0:
             accepted = _line_search(evaluate, project, z, ev.fun, g, d, options, t_start)
@@ -402,14 +408,19 @@ def solve_sqp(
     return result(z, ev, status, nit, "; ".join(notes))
 
 
-def _qp_step(qp, B, g, z, chain, qp_opts, cnt, project):
-    """A feasible step from the first backend of the chain that succeeds, or None."""
+def _qp_step(qp, B, g, z, chain, qp_opts, cnt, project, viol_tol):
+    """A feasible step from the first backend of the chain that succeeds, or None.
+
+    A backend point that violates the QP's constraints by more than ``viol_tol``
+    counts as a failure (its violation is still recorded).
+    """
     for k, (name, backend) in enumerate(chain):
         step = qp.solve(B, g, z, name, backend, qp_opts[name])
         cnt.qp_solves += 1
         cnt.t_qp += step.time
         if step.found:
             cnt.max_violation = max(cnt.max_violation, step.violation)
+        if step.found and step.violation <= viol_tol:
             if k:
                 cnt.fallbacks.append(name)
             return project(z + step.d, snap_active=True) - z

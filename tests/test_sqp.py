@@ -191,9 +191,8 @@ def test_failing_backend_still_gives_feasible_honest_result(mode):
     assert np.isfinite(res.fun)
     if mode == "infeasible":
         assert res.max_qp_violation >= 1e2
-    else:
-        assert res.qp_failures >= 1 and "failed and were recovered" in res.message
-        assert res.fallbacks
+    assert res.qp_failures >= 1 and "failed and were recovered" in res.message
+    assert res.fallbacks
     assert res.success, res
 
 

@@ -1,0 +1,115 @@
+"""The ``sqpbmpc`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Sequence
+
+from . import __version__
+from .exceptions import SQPBMPCError
+
+__all__ = ["main"]
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, non-zero exit
+        self.exit(2, f"sqpbmpc: error: {message}\n")
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {v}")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    v = _nonneg_int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="sqpbmpc", description="Behavior-based switch-time MPC solved by SQP.")
+    p.add_argument("--version", action="version", version=f"sqpbmpc {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    sub.add_parser("solvers", help="list the QP backends qpsolvers finds installed")
+
+    run = sub.add_parser("run", help="run one closed loop of a reference problem")
+    run.add_argument("problem", choices=["orbit", "navigation"])
+    run.add_argument("--env", choices=["forest", "gap", "zigzag"], default=None,
+                     help="navigation environment (default forest)")
+    run.add_argument("--switches", type=_nonneg_int, default=2, help="number of switch times N (default 2)")
+    run.add_argument("--qp-solver", default="osqp", help="QP backend (see 'sqpbmpc solvers')")
+    run.add_argument("--paper-cost", action="store_true", help="orbit: the paper's exact cost (rho_r = 0)")
+    run.add_argument("--out", default="run", help="output folder (default ./run)")
+    run.add_argument("--force", action="store_true", help="overwrite earlier results in --out")
+
+    rep = sub.add_parser("reproduce", help="run the paper's experiments and write the report")
+    rep.add_argument("--out", default="results", help="output folder (default ./results)")
+    rep.add_argument("--quick", action="store_true", help="the short version (a few minutes)")
+    rep.add_argument("--qp-solver", default="osqp", help="QP backend of every MPC step")
+    rep.add_argument("--jobs", type=_positive_int, default=1, help="closed loops run in parallel")
+    rep.add_argument("--force", action="store_true", help="overwrite an earlier report in --out")
+    return p
+
+
+def _echo(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit status."""
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "solvers":
+            from .qp import available_qp_solvers
+
+            for name in available_qp_solvers():
+                print(name)
+            return 0
+        if args.command == "run":
+            from .experiments.io import prepare_output_dir
+            from .experiments.runner import CaseSpec, run_case, write_case
+
+            if args.env is not None and args.problem != "navigation":
+                raise SQPBMPCError("--env applies to the navigation problem only")
+            if args.paper_cost and args.problem != "orbit":
+                raise SQPBMPCError("--paper-cost applies to the orbit problem only")
+            spec = CaseSpec(args.problem, args.env, args.switches, args.qp_solver,
+                            {"rho_r": 0.0} if args.paper_cost else {})
+            out = prepare_output_dir(args.out, force=args.force)
+            result = run_case(spec)
+            write_case(out, result)
+            s = result.summary
+            print(f"{spec.key}: closed-loop cost {s['closed_loop_cost']:.4f}, success {s['success']}, "
+                  f"collision {s['collision']}, {s['steps']} steps, median solve "
+                  f"{1e3 * s['solve_time_median_s']:.1f} ms; wrote {out}/log.csv, summary.json, trajectory.png")
+            return 0
+        if args.command == "reproduce":
+            from .experiments.reproduce import reproduce
+
+            data = reproduce(args.out, quick=args.quick, qp_solver=args.qp_solver, jobs=args.jobs,
+                             force=args.force, echo=_echo)
+            held = sum(1 for c in data["claims"] if c["holds"])
+            checked = sum(1 for c in data["claims"] if c["holds"] is not None)
+            print(f"wrote {args.out}/report.md and results.json ({len(data['cases'])} closed loops, "
+                  f"{held} of {checked} claims hold)")
+            return 0
+    except SQPBMPCError as exc:
+        print(f"sqpbmpc: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("sqpbmpc: interrupted", file=sys.stderr)
+        return 130
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
