@@ -9,20 +9,28 @@ robot sees only the points :math:`o_k` where its 16 range rays (angles
     L = \tfrac{\rho_1}{2}(v - v_d)^2 + \tfrac{\rho_2}{2}\omega^2
         + \rho_3 \sum_k e^{-\rho_4 |p - o_k|^2}, \qquad
     \Psi = \tfrac{\rho_5}{2}|p(t_0 + \Delta) - x_g|^2 .
+
+As in :mod:`problems.orbit`, the problem carries the Python objects (the
+reference, and the plain path) and a numba :class:`~sqpbmpc.CompiledModel`
+(:func:`navigation_model`) with the same formulas for the compiled kernels;
+its environment is the scan, an ``(m, 2)`` float array (``m`` may be 0).
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 
-from sqpbmpc import InvalidArgumentError, RunningCost, SwitchedProblem, TerminalCost
+from sqpbmpc import CompiledModel, InvalidArgumentError, RunningCost, SwitchedProblem, TerminalCost
 from sqpbmpc.behaviors import constant_velocity_arc
+from sqpbmpc.compiled import use_compiled
 
 from .common import Scenario
 
-__all__ = ["Environment", "ENVIRONMENTS", "navigation_problem", "NAVIGATION_DEFAULTS", "range_scan"]
+__all__ = ["Environment", "ENVIRONMENTS", "navigation_problem", "navigation_model", "NAVIGATION_DEFAULTS",
+           "range_scan"]
 
 #: Defaults of ``spec/problems.md``, section 2.
 NAVIGATION_DEFAULTS = dict(
@@ -152,7 +160,69 @@ def range_scan(env: Environment, x, n_rays: int = 16, max_range: float = 3.0) ->
     return p + t_hit[hit, None] * dirs[hit]
 
 
-def navigation_problem(env: str | Environment = "forest", n_switches: int = 2, **overrides) -> Scenario:
+@functools.lru_cache(maxsize=None)
+def navigation_model(v_d=1.0, rho1=1.0, rho2=0.5, rho3=50.0, rho4=4.0) -> CompiledModel:
+    r"""The compiled model of the arcs and the running cost (memoized by its numbers).
+
+    :math:`f = (v\cos x_3, v\sin x_3, \omega)` for :math:`\theta = (v, \omega)`,
+    the formulas of :func:`~sqpbmpc.behaviors.constant_velocity_arc`, and the
+    running cost of the module docstring over the scan points
+    :math:`o_k` (the rows of ``env``), with
+    :math:`\partial L/\partial p = -2\rho_3\rho_4 \sum_k e^{-\rho_4|p - o_k|^2}(p - o_k)`.
+    """
+    import numba
+
+    v_d, rho1, rho2, rho3, rho4 = float(v_d), float(rho1), float(rho2), float(rho3), float(rho4)
+    jit = numba.njit(cache=False, error_model="numpy")
+
+    @jit
+    def rhs(i, x, th, pts):
+        c = np.cos(x[2])
+        s = np.sin(x[2])
+        f = np.empty(3)
+        f[0] = th[0] * c
+        f[1] = th[0] * s
+        f[2] = th[1]
+        bumps = 0.0
+        for k in range(pts.shape[0]):
+            d0 = x[0] - pts[k, 0]
+            d1 = x[1] - pts[k, 1]
+            bumps += np.exp(-rho4 * (d0 * d0 + d1 * d1))
+        L = 0.5 * rho1 * (th[0] - v_d) ** 2 + 0.5 * rho2 * th[1] ** 2 + rho3 * bumps
+        return f, L
+
+    @jit
+    def jac(i, x, th, pts):
+        c = np.cos(x[2])
+        s = np.sin(x[2])
+        fx = np.zeros((3, 3))
+        fx[0, 2] = -th[0] * s
+        fx[1, 2] = th[0] * c
+        fp = np.zeros((3, 2))
+        fp[0, 0] = c
+        fp[1, 0] = s
+        fp[2, 1] = 1.0
+        g0 = 0.0
+        g1 = 0.0
+        for k in range(pts.shape[0]):
+            d0 = x[0] - pts[k, 0]
+            d1 = x[1] - pts[k, 1]
+            e = np.exp(-rho4 * (d0 * d0 + d1 * d1))
+            g0 += e * d0
+            g1 += e * d1
+        lx = np.zeros(3)
+        lx[0] = -2.0 * rho3 * rho4 * g0
+        lx[1] = -2.0 * rho3 * rho4 * g1
+        lp = np.empty(2)
+        lp[0] = rho1 * (th[0] - v_d)
+        lp[1] = rho2 * th[1]
+        return fx, fp, lx, lp
+
+    return CompiledModel(rhs, jac, empty_env=np.zeros((0, 2)), name="constant-velocity arc")
+
+
+def navigation_problem(env: str | Environment = "forest", n_switches: int = 2, compiled: bool | None = None,
+                       **overrides) -> Scenario:
     """Build the navigation scenario in one of the environments.
 
     Parameters
@@ -161,6 +231,10 @@ def navigation_problem(env: str | Environment = "forest", n_switches: int = 2, *
         ``"forest"``, ``"gap"``, ``"zigzag"``, or an :class:`Environment`.
     n_switches : int, default 2
         ``N``.
+    compiled : bool or None, default None
+        Give the problem its :func:`navigation_model` (numba) for the compiled
+        kernels: ``True``, ``False`` (plain path only), or ``None``: when
+        numba is installed. Both paths give the same numbers.
     **overrides
         Any key of :data:`NAVIGATION_DEFAULTS`.
 
@@ -223,6 +297,7 @@ def navigation_problem(env: str | Environment = "forest", n_switches: int = 2, *
         params_upper=np.asarray(p["theta_upper"], dtype=float),
         steps_per_interval=int(p["steps_per_interval"]),
         name=f"navigation {env.name} (N={n_switches})",
+        compiled=navigation_model(v_d, rho1, rho2, rho3, rho4) if use_compiled(compiled) else None,
     )
     n_rays, rng = int(p["n_rays"]), float(p["sensor_range"])
     theta0 = [np.asarray(p["theta_init"], dtype=float) for _ in range(n_switches + 1)]

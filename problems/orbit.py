@@ -10,18 +10,28 @@ Behavior: the unicycle following the field of eq. (25),
     \Psi = \tfrac{\rho_3}{2}(|p(t_0 + \Delta) - c| - r_d)^2 .
 
 With :math:`\rho_r = 0` this is the paper's cost exactly.
+
+The problem carries two descriptions of the same behavior and running cost:
+the Python objects built from :mod:`sqpbmpc.behaviors` (the reference, and the
+plain path) and a numba :class:`~sqpbmpc.CompiledModel` (:func:`orbit_model`)
+that writes the same formulas out in scalar form for the compiled kernels.
+The problem checks that the two agree when it first sees a state, and the
+tests compare them at random points.
 """
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
-from sqpbmpc import RunningCost, SwitchedProblem, TerminalCost
+from sqpbmpc import CompiledModel, RunningCost, SwitchedProblem, TerminalCost
 from sqpbmpc.behaviors import orbit_field, unicycle_behavior, vector_field_law
+from sqpbmpc.compiled import use_compiled
 
 from .common import Scenario
 
-__all__ = ["orbit_problem", "ORBIT_DEFAULTS"]
+__all__ = ["orbit_problem", "orbit_model", "ORBIT_DEFAULTS"]
 
 #: Defaults of ``spec/problems.md``, section 1.
 ORBIT_DEFAULTS = dict(
@@ -43,13 +53,109 @@ ORBIT_DEFAULTS = dict(
 )
 
 
-def orbit_problem(n_switches: int = 2, **overrides) -> Scenario:
+@functools.lru_cache(maxsize=None)
+def orbit_model(center=(0.0, 0.0), r_d=2.0, v_d=1.0, rho1=1.0, rho2=0.5, rho_r=1.0) -> CompiledModel:
+    r"""The compiled model of the orbit behavior and running cost (memoized by its numbers).
+
+    With :math:`\tilde x = p - c`, :math:`\varrho = |\tilde x|`,
+    :math:`\gamma = g_c (r - \varrho)`, :math:`h = (\cos x_3, \sin x_3)`:
+
+    .. math::
+
+        u = g_s (\gamma \tilde x + \omega R \tilde x), \quad
+        v = u \cdot h, \quad w = h_1 u_2 - h_2 u_1, \quad
+        f = (v h_1, v h_2, w),
+
+    the formulas of :func:`~sqpbmpc.behaviors.orbit_field`,
+    :func:`~sqpbmpc.behaviors.vector_field_law` and
+    :func:`~sqpbmpc.behaviors.unicycle_behavior`, with their chain-rule
+    Jacobians, and the running cost of the module docstring. The environment
+    is unused (``env=None`` becomes an empty ``(0, 2)`` array).
+    """
+    import numba
+
+    cx, cy = (float(v) for v in center)
+    r_d, v_d, rho1, rho2, rho_r = float(r_d), float(v_d), float(rho1), float(rho2), float(rho_r)
+    jit = numba.njit(cache=False, error_model="numpy")
+
+    @jit
+    def controls(x, th):
+        gs, gc, w, r = th[0], th[1], th[2], th[3]
+        d0 = x[0] - cx
+        d1 = x[1] - cy
+        rho = np.hypot(d0, d1)
+        gam = gc * (r - rho)
+        u0 = gs * (gam * d0 + w * d1)
+        u1 = gs * (-w * d0 + gam * d1)
+        c = np.cos(x[2])
+        s = np.sin(x[2])
+        return u0, u1, u0 * c + u1 * s, c * u1 - s * u0, c, s, d0, d1, rho
+
+    @jit
+    def rhs(i, x, th, env):
+        u0, u1, v, w, c, s, d0, d1, rho = controls(x, th)
+        f = np.empty(3)
+        f[0] = v * c
+        f[1] = v * s
+        f[2] = w
+        e = rho - r_d
+        return f, 0.5 * rho1 * (v - v_d) ** 2 + 0.5 * rho2 * w**2 + 0.5 * rho_r * e**2
+
+    @jit
+    def chain(F, l, m, q0, q1, c, s, a, b):
+        # Column m of the behavior's and the cost's derivative from the field's
+        # column (q0, q1): the law maps it to (dv, dw), the unicycle to f_u (dv, dw).
+        dv = c * q0 + s * q1
+        dw = c * q1 - s * q0
+        F[0, m] = c * dv
+        F[1, m] = s * dv
+        F[2, m] = dw
+        l[m] = a * dv + b * dw
+
+    @jit
+    def jac(i, x, th, env):
+        gs, gc, w_f, r = th[0], th[1], th[2], th[3]
+        u0, u1, v, w, c, s, d0, d1, rho = controls(x, th)
+        gam = gc * (r - rho)
+        k = gs * gc / rho if rho > 0.0 else 0.0
+        a = rho1 * (v - v_d)
+        b = rho2 * w
+        fx = np.empty((3, 3))
+        lx = np.empty(3)
+        # position: u_p = gs (gam I + w R) - (gs gc / rho) d d^T, R = ((0, 1), (-1, 0))
+        chain(fx, lx, 0, gs * gam - k * d0 * d0, -gs * w_f - k * d1 * d0, c, s, a, b)
+        chain(fx, lx, 1, gs * w_f - k * d0 * d1, gs * gam - k * d1 * d1, c, s, a, b)
+        # heading: (dv, dw)/dx3 = (-s u0 + c u1, -v), the image of (u1, -u0)
+        chain(fx, lx, 2, u1, -u0, c, s, a, b)
+        fx[0, 2] += -v * s
+        fx[1, 2] += v * c
+        if rho > 0.0:
+            q = rho_r * (rho - r_d) / rho
+            lx[0] += q * d0
+            lx[1] += q * d1
+        # parameters: u_theta = (gam d + w R d, gs (r - rho) d, gs R d, gs gc d)
+        fp = np.empty((3, 4))
+        lp = np.empty(4)
+        chain(fp, lp, 0, gam * d0 + w_f * d1, gam * d1 - w_f * d0, c, s, a, b)
+        chain(fp, lp, 1, gs * (r - rho) * d0, gs * (r - rho) * d1, c, s, a, b)
+        chain(fp, lp, 2, gs * d1, -gs * d0, c, s, a, b)
+        chain(fp, lp, 3, gs * gc * d0, gs * gc * d1, c, s, a, b)
+        return fx, fp, lx, lp
+
+    return CompiledModel(rhs, jac, empty_env=np.zeros((0, 2)), name="orbit field follower")
+
+
+def orbit_problem(n_switches: int = 2, compiled: bool | None = None, **overrides) -> Scenario:
     """Build the orbit scenario.
 
     Parameters
     ----------
     n_switches : int, default 2
         ``N``, the number of switch times in the horizon.
+    compiled : bool or None, default None
+        Give the problem its :func:`orbit_model` (numba) for the compiled
+        kernels: ``True``, ``False`` (plain path only), or ``None``: when
+        numba is installed. Both paths give the same numbers.
     **overrides
         Any key of :data:`ORBIT_DEFAULTS` (e.g. ``rho_r=0.0`` for the paper's cost).
 
@@ -112,6 +218,7 @@ def orbit_problem(n_switches: int = 2, **overrides) -> Scenario:
         params_upper=np.asarray(p["theta_upper"], dtype=float),
         steps_per_interval=int(p["steps_per_interval"]),
         name=f"orbit (N={n_switches})",
+        compiled=orbit_model((float(c[0]), float(c[1])), r_d, v_d, rho1, rho2, rho_r) if use_compiled(compiled) else None,
     )
     theta0 = [np.asarray(p["theta_init"], dtype=float) for _ in range(n_switches + 1)]
     v_star = rho1 / (rho1 + rho2 / r_d**2)

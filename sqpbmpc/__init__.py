@@ -8,6 +8,7 @@ adjoint gradients, a damped BFGS Hessian and QP subproblems solved through
 """
 
 from .adjoint import Gradient
+from .compiled import CompiledModel
 from .closedloop import ClosedLoopLog, simulate_closed_loop
 from .derivatives import DerivativeCheck, check_derivatives
 from .exceptions import (
@@ -36,6 +37,7 @@ __all__ = [
     "SwitchedProblem",
     "Evaluation",
     "Gradient",
+    "CompiledModel",
     "Trajectory",
     "Layout",
     "solve_sqp",

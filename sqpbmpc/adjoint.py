@@ -75,8 +75,10 @@ def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end):
     lam[S] = lam_end
     gth = np.zeros(th.shape[0])
     gdur = np.zeros(M)
-    a = lam_end.copy()
     bk = np.empty((4, n))
+    # Element loops rather than matrix products and array expressions: in the
+    # compiled kernel (see sqpbmpc.compiled) ``fx.T @ v`` would call BLAS on
+    # 3 x 3 matrices and every temporary would cost an allocation.
     for i in range(M - 1, -1, -1):
         dt = dur[i] / K
         lo = off[i]
@@ -85,22 +87,37 @@ def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end):
         gsum = 0.0
         for k in range(K - 1, -1, -1):
             s = i * K + k
-            anew = a.copy()
+            a = lam[s + 1]
+            anew = lam[s]
             gdt = 0.0
-            for j in range(4):
-                bk[j] = (RK4_B[j] * dt) * a
-                gdt += RK4_B[j] * (a @ kf[s, j] + kl[s, j])
+            for j in range(4):  # bk_j = dt b_j a;  gdt += b_j (a . k_j + l_j)
+                akj = 0.0
+                for m in range(n):
+                    bk[j, m] = (RK4_B[j] * dt) * a[m]
+                    akj += a[m] * kf[s, j, m]
+                gdt += RK4_B[j] * (akj + kl[s, j])
+            for m in range(n):
+                anew[m] = a[m]
             for j in range(3, -1, -1):
                 fx, fp, lx, lp = jac(i, stages[s, j], thi, env)
                 wl = RK4_B[j] * dt
-                bX = fx.T @ bk[j] + wl * lx
-                gth[lo:hi] += fp.T @ bk[j] + wl * lp
-                anew += bX
-                if j > 0:
-                    bk[j - 1] += (RK4_C[j] * dt) * bX
-                    gdt += RK4_C[j] * (kf[s, j - 1] @ bX)
-            a = anew
-            lam[s] = a
+                # bX = fx^T bk_j + wl lx;  a_new += bX;  bk_{j-1} += c_j dt bX;  gdt += c_j k_{j-1} . bX
+                kbx = 0.0
+                for m in range(n):
+                    bx = 0.0
+                    for r in range(n):
+                        bx += fx[r, m] * bk[j, r]
+                    bx += wl * lx[m]
+                    anew[m] += bx
+                    if j > 0:
+                        bk[j - 1, m] += (RK4_C[j] * dt) * bx
+                        kbx += kf[s, j - 1, m] * bx
+                gdt += RK4_C[j] * kbx
+                for m in range(hi - lo):  # gth_i += fp^T bk_j + wl lp
+                    g = 0.0
+                    for r in range(n):
+                        g += fp[r, m] * bk[j, r]
+                    gth[lo + m] += g + wl * lp[m]
             gsum += gdt
         gdur[i] = gsum / K
     return lam, gth, gdur

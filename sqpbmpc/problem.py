@@ -23,6 +23,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .adjoint import Gradient, rk4_adjoint
+from .compiled import CompiledModel, check_model
 from .derivatives import fd_gradient, fd_jacobian
 from .exceptions import InvalidArgumentError, ProblemDefinitionError, SimulationError
 from .layout import Layout, _as_float_vector
@@ -294,6 +295,13 @@ class SwitchedProblem:
         RK4 steps ``K`` on every interval.
     name : str, optional
         A label for reports.
+    compiled : CompiledModel, optional
+        The same dynamics and running costs as numba-jitted functions
+        (:mod:`sqpbmpc.compiled`). :meth:`evaluate` then runs the compiled
+        kernels whenever ``env`` is ``None`` or an array (see
+        :meth:`CompiledModel.env_array`), and the plain path otherwise; both
+        give the same numbers. The model is checked against ``behaviors`` and
+        ``running_cost`` once per state dimension.
 
     Raises
     ------
@@ -313,6 +321,7 @@ class SwitchedProblem:
         params_upper=None,
         steps_per_interval: int = 25,
         name: str | None = None,
+        compiled: CompiledModel | None = None,
     ):
         if isinstance(behaviors, Behavior):
             behaviors = [behaviors]
@@ -368,6 +377,9 @@ class SwitchedProblem:
                 f"steps_per_interval must be an integer >= 1, got {steps_per_interval!r}"
             )
         self._K = int(steps_per_interval)
+        # The step index of every grid node within its interval, and its interval.
+        self._grid_k = np.tile(np.arange(self._K, dtype=float), M)
+        self._grid_interval = np.minimum(np.arange(M * self._K + 1) // self._K, M - 1)
         self._lb = self._bounds(params_lower, "params_lower", -np.inf)
         self._ub = self._bounds(params_upper, "params_upper", np.inf)
         bad = np.nonzero(self._lb > self._ub)[0]
@@ -379,6 +391,9 @@ class SwitchedProblem:
                 f"params_lower[{i}][{k}] = {self._lb[j]} is above params_upper[{i}][{k}] = {self._ub[j]}"
             )
         self._name = name or "switched problem"
+        if compiled is not None and not isinstance(compiled, CompiledModel):
+            raise ProblemDefinitionError(f"compiled must be a CompiledModel or None, got {type(compiled).__name__}")
+        self._compiled = compiled
         self._off = self._layout.offsets
         self._probed: set[int] = set()
         self._lb.setflags(write=False)
@@ -483,6 +498,11 @@ class SwitchedProblem:
         """The problem's label."""
         return self._name
 
+    @property
+    def compiled(self) -> CompiledModel | None:
+        """The compiled model used by :meth:`evaluate`, if any."""
+        return self._compiled
+
     def __repr__(self) -> str:
         return (
             f"SwitchedProblem(name={self._name!r}, N={self.n_switches}, horizon={self._horizon}, "
@@ -563,6 +583,8 @@ class SwitchedProblem:
                     raise ProblemDefinitionError(
                         f"behavior {i} ({b.name}) {label} returned shape {np.shape(val)}; expected {shape}"
                     )
+        if self._compiled is not None:
+            check_model(self._compiled, self, x)
         self._probed.add(n)
 
     # ------------------------------------------------------------ evaluation
@@ -584,6 +606,10 @@ class SwitchedProblem:
         :math:`[0, \Delta]`. Negative durations are integrated backwards (the
         smooth extension of the cost), which finite-difference checks may use.
 
+        With a :attr:`compiled` model, the simulation and the adjoint sweep run
+        compiled when ``env`` is ``None`` or an array; the switch and terminal
+        costs always come from the Python objects, with ``env`` as given.
+
         Raises
         ------
         SimulationError
@@ -597,8 +623,12 @@ class SwitchedProblem:
         dur = np.diff(edges)
         K = self._K
         t_start = time.perf_counter()
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            xs, stages, kf, kl, lint, bad = rk4_forward(x0, dur, K, th, self._off, env, self._rhs)
+        env_c = None if self._compiled is None else self._compiled.env_array(env)
+        if env_c is not None:
+            xs, stages, kf, kl, lint, bad = self._compiled.forward(x0, dur, K, th, self._off, env_c)
+        else:
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                xs, stages, kf, kl, lint, bad = rk4_forward(x0, dur, K, th, self._off, env, self._rhs)
         if bad >= 0:
             i, k = divmod(bad, K)
             t_bad = t0 + edges[i] + k * dur[i] / K
@@ -618,19 +648,19 @@ class SwitchedProblem:
                 interval=lay.n_intervals - 1,
                 time=t0 + self._horizon,
             )
-        times = t0 + np.concatenate(
-            [edges[i] + dur[i] * np.arange(K) / K for i in range(lay.n_intervals)] + [[self._horizon]]
-        )
-        interval = np.minimum(np.arange(xs.shape[0]) // K, lay.n_intervals - 1)
-        traj = Trajectory(times, xs, interval, lint, phi, psi)
+        times = t0 + np.append(np.repeat(edges[:-1], K) + np.repeat(dur, K) * self._grid_k / K, self._horizon)
+        traj = Trajectory(times, xs, self._grid_interval.copy(), lint, phi, psi)
         J = traj.cost
         t_forward = time.perf_counter() - t_start
         if not gradient:
             return Evaluation(J, None, traj, None, t_forward)
         t_start = time.perf_counter()
         lam_end = np.asarray(self._terminal.grad_x(x_end, env), dtype=float)
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            lam, gth, gdur = rk4_adjoint(stages, kf, kl, dur, K, th, self._off, env, self._jac, lam_end)
+        if env_c is not None:
+            lam, gth, gdur = self._compiled.adjoint(stages, kf, kl, dur, K, th, self._off, env_c, lam_end)
+        else:
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                lam, gth, gdur = rk4_adjoint(stages, kf, kl, dur, K, th, self._off, env, self._jac, lam_end)
         for i, c in enumerate(self._switch):
             g_cur, g_prev = c.grad(thetas[i + 1], thetas[i])
             gth[self._off[i + 1] : self._off[i + 2]] += g_cur

@@ -56,7 +56,8 @@ def rk4_forward(x0, dur, K, th, off, env, rhs):
     env : object
         Environment data handed to ``rhs``.
     rhs : callable
-        ``rhs(i, x, theta_i, env) -> (f, L)``.
+        ``rhs(i, x, theta_i, env) -> (f, L)``; it must not modify its arguments
+        (``x`` is a view of ``stages``).
 
     Returns
     -------
@@ -83,30 +84,34 @@ def rk4_forward(x0, dur, K, th, off, env, rhs):
     kf = np.empty((S, 4, n))
     kl = np.empty((S, 4))
     lint = np.zeros(M)
-    x = x0.copy()
-    xs[0] = x
+    xs[0] = x0
+    # Element loops rather than array expressions: each temporary array would
+    # cost an allocation in the compiled kernel (see sqpbmpc.compiled).
     for i in range(M):
         dt = dur[i] / K
         thi = th[off[i] : off[i + 1]]
         for k in range(K):
             s = i * K + k
-            xnew = x.copy()
+            x = xs[s]
             qinc = 0.0
             for j in range(4):
-                if j == 0:
-                    xj = x
-                else:
-                    xj = x + (RK4_C[j] * dt) * kf[s, j - 1]
+                xj = stages[s, j]  # X_j = x_k + c_j dt k_{j-1}
+                for m in range(n):
+                    xj[m] = x[m] if j == 0 else x[m] + (RK4_C[j] * dt) * kf[s, j - 1, m]
                 fj, lj = rhs(i, xj, thi, env)
-                stages[s, j] = xj
                 kf[s, j] = fj
                 kl[s, j] = lj
-                xnew += (RK4_B[j] * dt) * kf[s, j]
                 qinc += RK4_B[j] * lj
-            x = xnew
+            xnew = xs[s + 1]  # x_{k+1} = x_k + dt sum_j b_j k_j
+            finite = np.isfinite(qinc)
+            for m in range(n):
+                v = x[m]
+                for j in range(4):
+                    v += (RK4_B[j] * dt) * kf[s, j, m]
+                xnew[m] = v
+                finite = finite and np.isfinite(v)
             lint[i] += dt * qinc
-            xs[s + 1] = x
-            if not (np.all(np.isfinite(x)) and np.isfinite(qinc)):
+            if not finite:
                 return xs, stages, kf, kl, lint, s
     return xs, stages, kf, kl, lint, -1
 

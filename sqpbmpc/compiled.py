@@ -1,0 +1,296 @@
+r"""The compiled fast path: the simulation and adjoint kernels compiled with numba.
+
+:func:`~sqpbmpc.simulate.rk4_forward` and :func:`~sqpbmpc.adjoint.rk4_adjoint`
+are plain loops over preallocated arrays that reach the problem only through
+two narrow functions. This module compiles *those same two functions* (not a
+copy of them) with :func:`numba.njit`; when the narrow functions are
+numba-jitted too, a whole forward simulation or backward sweep runs as machine
+code. The interpreted path and the compiled path therefore share one
+algorithm; they differ only in who runs it.
+
+A :class:`CompiledModel` holds the two jitted functions of a problem, and
+``SwitchedProblem(..., compiled=model)`` makes
+:meth:`~sqpbmpc.SwitchedProblem.evaluate` use them.
+
+Contract of a compiled model
+----------------------------
+``rhs(i, x, theta_i, env) -> (f, L)``
+    The closed-loop vector field :math:`f_i(x, \theta_i)` of interval ``i``
+    (a new float64 array of shape ``(n,)``) and the running cost
+    :math:`L_i(x, \theta_i, O)` (a float).
+``jac(i, x, theta_i, env) -> (fx, fp, lx, lp)``
+    :math:`\partial f_i/\partial x` ``(n, n)``, :math:`\partial f_i/\partial \theta_i`
+    ``(n, p_i)``, :math:`\partial L_i/\partial x` ``(n,)`` and
+    :math:`\partial L_i/\partial \theta_i` ``(p_i,)``, as new float64 arrays.
+
+Both are numba-jitted functions (``numba.njit``; ``error_model="numpy"`` is
+recommended, so that a division by zero gives ``inf``/``nan``, which the
+kernel reports as a :class:`~sqpbmpc.SimulationError`, instead of raising).
+They receive ``i`` as an integer, ``x`` and ``theta_i`` as C-contiguous
+float64 vectors (which they must not modify) and ``env`` as a C-contiguous
+float64 array: the environment data :math:`O(t_0)` the caller passes to
+:meth:`~sqpbmpc.SwitchedProblem.evaluate`, or :attr:`CompiledModel.empty_env`
+when the caller passes ``None``. An ``env`` that is not a real-valued
+ndarray with the dimension of ``empty_env`` is evaluated by the plain
+(interpreted) path instead. The problem's :class:`~sqpbmpc.Behavior` and
+:class:`~sqpbmpc.RunningCost` objects stay the reference: the compiled model
+must compute the same functions, which the problem checks once per state
+dimension (:func:`check_model`); the switch and terminal costs are always
+evaluated from the problem's Python objects (they are called once per
+evaluation).
+
+Compile time
+------------
+numba compiles the two kernels for each distinct pair ``(rhs, jac)`` (the
+functions are part of the kernels' argument types), the first time they are
+used in a process: about 2 to 5 s for a reference problem, nothing is cached
+on disk. Build a model once and reuse it (the reference problems memoize
+theirs by their numbers).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Callable
+
+import numpy as np
+
+from .adjoint import rk4_adjoint
+from .exceptions import ProblemDefinitionError
+from .simulate import rk4_forward
+
+__all__ = ["CompiledModel", "numba_available", "use_compiled", "check_model"]
+
+
+def numba_available() -> bool:
+    """Whether numba can be imported (the compiled path needs it)."""
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def use_compiled(compiled: bool | None) -> bool:
+    """Resolve a ``compiled=`` switch: ``None`` means "if numba is installed".
+
+    Raises
+    ------
+    ProblemDefinitionError
+        If ``compiled`` is ``True`` and numba is not installed, or not a bool or ``None``.
+    """
+    if compiled is None:
+        return numba_available()
+    if not isinstance(compiled, (bool, np.bool_)):
+        raise ProblemDefinitionError(f"compiled must be True, False or None, got {compiled!r}")
+    if compiled:
+        _numba()
+    return bool(compiled)
+
+
+def _numba():
+    try:
+        import numba
+    except ImportError as exc:
+        raise ProblemDefinitionError(
+            "the compiled path needs numba (pip install numba); use the plain path (compiled=False) without it"
+        ) from exc
+    return numba
+
+
+@functools.lru_cache(maxsize=None)
+def _kernels():
+    """The two kernels of :mod:`sqpbmpc.simulate` and :mod:`sqpbmpc.adjoint`, jitted (once per process)."""
+    numba = _numba()
+    opts = dict(cache=False, nogil=True, error_model="numpy")
+    return numba.njit(**opts)(rk4_forward), numba.njit(**opts)(rk4_adjoint)
+
+
+def _c_float(a) -> np.ndarray:
+    """``a`` as a writeable C-contiguous float64 array (no copy when it already is one).
+
+    The kernels are compiled per argument type; normalizing layouts and flags
+    keeps one specialization per model.
+    """
+    if isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.array(a, dtype=np.float64, order="C")
+
+
+class CompiledModel:
+    r"""Numba-compiled dynamics and running cost of a problem (see the module contract).
+
+    Parameters
+    ----------
+    rhs : numba dispatcher
+        ``rhs(i, x, theta_i, env) -> (f (n,), L float)``.
+    jac : numba dispatcher
+        ``jac(i, x, theta_i, env) -> (df/dx (n, n), df/dtheta (n, p_i), dL/dx (n,), dL/dtheta (p_i,))``.
+    empty_env : array_like, optional
+        The environment handed to the functions when the caller passes
+        ``env=None``; default ``np.zeros((0, 2))`` (no sensed points). Its
+        dimension is the one the compiled path accepts.
+    name : str, optional
+        A label for reports.
+
+    Raises
+    ------
+    ProblemDefinitionError
+        If numba is not installed or ``rhs``/``jac`` are not numba-jitted functions.
+
+    Examples
+    --------
+    A single integrator :math:`\dot x = \theta` with :math:`L = \tfrac12 |\theta|^2`:
+
+    >>> import numba, numpy as np
+    >>> @numba.njit
+    ... def rhs(i, x, th, env):
+    ...     return th.copy(), 0.5 * (th @ th)
+    >>> @numba.njit
+    ... def jac(i, x, th, env):
+    ...     n = x.shape[0]
+    ...     return np.zeros((n, n)), np.eye(n), np.zeros(n), th.copy()
+    >>> model = CompiledModel(rhs, jac, name="integrator")
+    >>> model
+    CompiledModel(name='integrator')
+    """
+
+    __slots__ = ("_rhs", "_jac", "_empty_env", "_name")
+
+    def __init__(self, rhs, jac, empty_env=None, name: str | None = None):
+        _numba()
+        from numba.core.dispatcher import Dispatcher
+
+        for fun, label in ((rhs, "rhs"), (jac, "jac")):
+            if not isinstance(fun, Dispatcher):
+                raise ProblemDefinitionError(
+                    f"{label} must be a numba-jitted function (numba.njit), got {type(fun).__name__}"
+                )
+        if empty_env is None:
+            empty_env = np.zeros((0, 2))
+        try:
+            env0 = _c_float(empty_env)
+        except (TypeError, ValueError) as exc:
+            raise ProblemDefinitionError("empty_env must be a float array") from exc
+        env0.setflags(write=False)
+        self._rhs = rhs
+        self._jac = jac
+        self._empty_env = env0
+        self._name = name or getattr(getattr(rhs, "py_func", None), "__name__", "compiled model")
+
+    @property
+    def rhs(self) -> Callable:
+        """The jitted ``rhs(i, x, theta_i, env) -> (f, L)``."""
+        return self._rhs
+
+    @property
+    def jac(self) -> Callable:
+        """The jitted ``jac(i, x, theta_i, env) -> (fx, fp, lx, lp)``."""
+        return self._jac
+
+    @property
+    def empty_env(self) -> np.ndarray:
+        """The environment used for ``env=None`` (read-only)."""
+        return self._empty_env
+
+    @property
+    def name(self) -> str:
+        """The model's label."""
+        return self._name
+
+    def __repr__(self) -> str:
+        return f"CompiledModel(name={self._name!r})"
+
+    # ------------------------------------------------------------ kernels
+    def env_array(self, env: Any) -> np.ndarray | None:
+        """The array the compiled kernels receive for ``env``, or ``None`` if ``env`` needs the plain path.
+
+        ``None`` becomes :attr:`empty_env`; a real ndarray of the dimension of
+        :attr:`empty_env` becomes a C-contiguous float64 array; anything else
+        (lists, objects, other dimensions) returns ``None``.
+        """
+        if env is None:
+            return np.zeros(self._empty_env.shape)
+        if (
+            isinstance(env, np.ndarray)
+            and env.ndim == self._empty_env.ndim
+            and env.dtype.kind in "fiu"
+        ):
+            return _c_float(env)
+        return None
+
+    def forward(self, x0, dur, K, th, off, env):
+        """:func:`~sqpbmpc.simulate.rk4_forward`, compiled, with this model's ``rhs``.
+
+        ``env`` must come from :meth:`env_array`.
+        """
+        fwd, _ = _kernels()
+        return fwd(_c_float(x0), _c_float(dur), int(K), _c_float(th), off, env, self._rhs)
+
+    def adjoint(self, stages, kf, kl, dur, K, th, off, env, lam_end):
+        """:func:`~sqpbmpc.adjoint.rk4_adjoint`, compiled, with this model's ``jac``."""
+        _, adj = _kernels()
+        return adj(stages, kf, kl, _c_float(dur), int(K), _c_float(th), off, env, self._jac, _c_float(lam_end))
+
+
+def _probe_theta(lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
+    """A generic parameter inside the bounds: 3/8 of the way up where both are finite, else 0.5 clipped."""
+    both = np.isfinite(lb) & np.isfinite(ub)
+    inside = lb + 0.375 * (np.where(both, ub, 0.0) - np.where(both, lb, 0.0))
+    return np.where(both, inside, np.clip(np.full(lb.shape, 0.5), lb, ub))
+
+
+def check_model(model: CompiledModel, problem, x: np.ndarray, rtol: float = 1e-8) -> None:
+    """Check that a compiled model returns the right shapes and agrees with the problem's Python objects.
+
+    Called by :class:`~sqpbmpc.SwitchedProblem` once per state dimension (the
+    first call compiles the model's functions). For every interval ``i``, at
+    the state ``x`` and a generic parameter inside the bounds, on the
+    environment :attr:`~CompiledModel.empty_env`, it compares ``rhs`` with the
+    behavior's dynamics and the running cost, and ``jac`` with their
+    Jacobians.
+
+    Raises
+    ------
+    ProblemDefinitionError
+        If a function fails, returns a wrong shape, or disagrees by more than
+        ``rtol`` relative to the size of the values (at least 1); ``1e-5`` for
+        derivatives that the Python objects take by finite differences.
+    """
+    n = x.shape[0]
+    env = np.zeros(model.empty_env.shape)
+    xc = _c_float(x)
+    off = problem.layout.offsets
+    for i, (b, c) in enumerate(zip(problem.behaviors, problem.running_costs)):
+        th = _probe_theta(problem.params_lower[off[i] : off[i + 1]], problem.params_upper[off[i] : off[i + 1]])
+        p = th.shape[0]
+        try:
+            f, L = model.rhs(i, xc.copy(), th.copy(), env)
+            fx, fp, lx, lp = model.jac(i, xc.copy(), th.copy(), env)
+        except Exception as exc:  # numba typing errors and the model's own exceptions
+            raise ProblemDefinitionError(f"compiled model {model.name!r} failed on interval {i}: {exc}") from exc
+        got = {"f": f, "L": L, "df/dx": fx, "df/dtheta": fp, "dL/dx": lx, "dL/dtheta": lp}
+        shapes = {"f": (n,), "L": (), "df/dx": (n, n), "df/dtheta": (n, p), "dL/dx": (n,), "dL/dtheta": (p,)}
+        for key, shape in shapes.items():
+            if np.shape(got[key]) != shape:
+                raise ProblemDefinitionError(
+                    f"compiled model {model.name!r} returned {key} of shape {np.shape(got[key])} on interval {i}; "
+                    f"expected {shape}"
+                )
+        want = {
+            "f": (b.dynamics(x, th), False),
+            "L": (c.fun(x, th, env), False),
+            "df/dx": (b.jac_x(x, th), not b.jac_x_supplied),
+            "df/dtheta": (b.jac_params(x, th), not b.jac_params_supplied),
+            "dL/dx": (c.grad_x(x, th, env), not c.grad_x_supplied),
+            "dL/dtheta": (c.grad_params(x, th, env), not c.grad_params_supplied),
+        }
+        for key, (ref, by_fd) in want.items():
+            ref = np.asarray(ref, dtype=float)
+            err = float(np.max(np.abs(np.asarray(got[key], dtype=float) - ref), initial=0.0))
+            tol = (1e-5 if by_fd else rtol) * max(1.0, float(np.max(np.abs(ref), initial=0.0)))
+            if not err <= tol:
+                raise ProblemDefinitionError(
+                    f"compiled model {model.name!r} disagrees with the problem's {key} on interval {i} "
+                    f"by {err:.3g} at x = {x}, theta = {th}"
+                )

@@ -1,0 +1,222 @@
+"""The compiled fast path against the plain one: same numbers, same errors, exact gradients."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+numba = pytest.importorskip("numba")
+
+import sqpbmpc  # noqa: E402
+from problems import navigation_problem, orbit_problem  # noqa: E402
+from sqpbmpc import CompiledModel, ProblemDefinitionError, SimulationError  # noqa: E402
+from sqpbmpc.adjoint import rk4_adjoint  # noqa: E402
+from sqpbmpc.benchmark import time_evaluations  # noqa: E402
+from sqpbmpc.compiled import _kernels, use_compiled  # noqa: E402
+from sqpbmpc.simulate import rk4_forward  # noqa: E402
+
+from .helpers import central_fd, random_plan  # noqa: E402
+
+SPECIALS = [None, "zero", "start", "end"]
+RTOL = 1e-12
+
+
+def _evaluate(P, x0, t0, theta, tau, env):
+    x = P.validate_state(x0)
+    z = np.concatenate((P.validate_theta(theta), P.validate_tau(tau, t0)))
+    return P.evaluate(x, t0, z, env, gradient=True)
+
+
+def _assert_same(evc, evp):
+    assert abs(evc.fun - evp.fun) <= RTOL * max(1.0, abs(evp.fun)), (evc.fun, evp.fun)
+    scale = max(1.0, float(np.max(np.abs(evp.grad))))
+    assert float(np.max(np.abs(evc.grad - evp.grad))) <= RTOL * scale
+    np.testing.assert_allclose(evc.trajectory.x, evp.trajectory.x, rtol=0, atol=RTOL * (1 + np.abs(evp.trajectory.x).max()))
+    np.testing.assert_array_equal(evc.trajectory.t, evp.trajectory.t)
+
+
+def test_kernels_are_the_plain_functions_compiled():
+    fwd, adj = _kernels()
+    assert fwd.py_func is rk4_forward and adj.py_func is rk4_adjoint
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 3, 4])
+def test_orbit_compiled_matches_plain(n, rng):
+    sc, sp = orbit_problem(n), orbit_problem(n, compiled=False)
+    assert sc.problem.compiled is not None and sp.problem.compiled is None
+    for k in range(6):
+        theta, tau = random_plan(sp, rng, t0=0.7, special=SPECIALS[k % 4])
+        x0 = sc.x0 + rng.normal(size=3)
+        evc = _evaluate(sc.problem, x0, 0.7, theta, tau, None)
+        evp = _evaluate(sp.problem, x0, 0.7, theta, tau, None)
+        _assert_same(evc, evp)
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 3, 4])
+@pytest.mark.parametrize("env_name", ["forest", "zigzag"])
+def test_navigation_compiled_matches_plain(env_name, n, rng):
+    sc, sp = navigation_problem(env_name, n), navigation_problem(env_name, n, compiled=False)
+    for k in range(6):
+        x0 = np.array([rng.uniform(0, 8), rng.uniform(-2, 2), rng.uniform(-np.pi, np.pi)])
+        sck = type(sp)(**{**sp.__dict__, "x0": x0})
+        scan = sc.sense(x0)
+        theta, tau = random_plan(sck, rng, special=SPECIALS[k % 4], env=scan)
+        for env in (scan, np.zeros((0, 2)), None):
+            _assert_same(_evaluate(sc.problem, x0, 0.0, theta, tau, env),
+                         _evaluate(sp.problem, x0, 0.0, theta, tau, env))
+
+
+@pytest.mark.parametrize("name", ["orbit", "navigation"])
+def test_model_functions_agree_with_python_objects(name, rng):
+    """rhs and jac against the Behavior and RunningCost objects at random points."""
+    sc = orbit_problem(1) if name == "orbit" else navigation_problem("forest", 1)
+    P = sc.problem
+    model = P.compiled
+    lb = np.where(np.isfinite(P.params_lower), P.params_lower, -2.0)
+    ub = np.where(np.isfinite(P.params_upper), P.params_upper, 2.0)
+    for _ in range(50):
+        x = rng.uniform(-5, 5, size=3)
+        th = rng.uniform(lb, ub)[:2 if name == "navigation" else 4]
+        env = rng.uniform(-5, 5, size=(rng.integers(0, 17), 2))
+        b, c = P.behaviors[0], P.running_costs[0]
+        f, L = model.rhs(0, x, th, env)
+        fx, fp, lx, lp = model.jac(0, x, th, env)
+        for got, want in ((f, b.dynamics(x, th)), (L, c.fun(x, th, env)), (fx, b.jac_x(x, th)),
+                          (fp, b.jac_params(x, th)), (lx, c.grad_x(x, th, env)), (lp, c.grad_params(x, th, env))):
+            want = np.asarray(want, dtype=float)
+            np.testing.assert_allclose(got, want, rtol=RTOL, atol=RTOL * max(1.0, np.abs(want).max()))
+
+
+@pytest.mark.parametrize("name", ["orbit", "navigation"])
+def test_compiled_gradient_matches_fd(name, rng):
+    sc = orbit_problem(2) if name == "orbit" else navigation_problem("forest", 2, x0=(2.0, 0.1, 0.2))
+    P, lay = sc.problem, sc.problem.layout
+    env = sc.sense(sc.x0)
+    assert P.compiled.env_array(env) is not None
+    for k in range(4):
+        theta, tau = random_plan(sc, rng, special=SPECIALS[k], env=env)
+        z = np.concatenate((lay.pack_theta(theta), tau))
+        ev = P.evaluate(sc.x0, 0.0, z, env, gradient=True)
+        s = z[lay.tau_slice]
+        lower = np.concatenate((np.full(lay.n_theta, -np.inf), np.r_[0.0, s[:-1]]))
+        upper = np.concatenate((np.full(lay.n_theta, np.inf), np.r_[s[1:], P.horizon]))
+        fd = central_fd(lambda w: P.evaluate(sc.x0, 0.0, w, env).fun, z, lower=lower, upper=upper)
+        assert np.max(np.abs(ev.grad - fd)) <= 1e-6 * max(1.0, np.max(np.abs(fd)))
+
+
+# ------------------------------------------------------------------ a small custom model
+@pytest.fixture(scope="module")
+def blowup():
+    """calm (dx/dt = -x) then cubic (dx/dt = theta x^3); L is NaN for theta < 0. Python and compiled."""
+
+    @numba.njit(error_model="numpy")
+    def rhs(i, x, th, env):
+        f = np.empty(1)
+        f[0] = -x[0] if i == 0 else th[0] * x[0] ** 3
+        return f, (np.nan if th[0] < 0.0 else 0.0)
+
+    @numba.njit(error_model="numpy")
+    def jac(i, x, th, env):
+        fx = np.empty((1, 1))
+        fp = np.empty((1, 1))
+        fx[0, 0] = -1.0 if i == 0 else 3.0 * th[0] * x[0] ** 2
+        fp[0, 0] = 0.0 if i == 0 else x[0] ** 3
+        return fx, fp, np.zeros(1), np.zeros(1)
+
+    model = CompiledModel(rhs, jac, name="blow-up")
+    calm = sqpbmpc.Behavior(lambda x, th: -x, 1, jac_x=lambda x, th: -np.eye(1),
+                            jac_params=lambda x, th: np.zeros((1, 1)), name="calm")
+    cubic = sqpbmpc.Behavior(lambda x, th: th[0] * x**3, 1, jac_x=lambda x, th: np.array([[3 * th[0] * x[0] ** 2]]),
+                             jac_params=lambda x, th: np.array([[x[0] ** 3]]), name="cubic")
+    cost = sqpbmpc.RunningCost(lambda x, th, e: float("nan") if th[0] < 0 else 0.0,
+                               lambda x, th, e: np.zeros(1), lambda x, th, e: np.zeros(1))
+
+    def build(compiled, behaviors=(calm, cubic)):
+        return sqpbmpc.SwitchedProblem(list(behaviors), cost, lambda x, e: float(x @ x), 4.0,
+                                       steps_per_interval=40, compiled=model if compiled else None)
+
+    return model, build, calm, cubic
+
+
+@pytest.mark.parametrize("plan", [([[1.0], [50.0]], [1.0]), ([[-1.0], [1.0]], [1.0]), ([[1.0], [-1.0]], [2.0])])
+def test_compiled_simulation_error_matches_plain(blowup, plan):
+    _, build, _, _ = blowup
+    theta, tau = plan
+    errors = []
+    for compiled in (False, True):
+        P = build(compiled)
+        for call in (P.cost, P.gradient):
+            with pytest.raises(SimulationError) as info:
+                call([1.0], 0.0, theta, tau)
+            errors.append((str(info.value), info.value.interval, info.value.time))
+    assert all(e == errors[0] for e in errors), errors
+    assert "interval" in errors[0][0]
+
+
+def test_compiled_custom_model_matches_plain(blowup, rng):
+    _, build, _, _ = blowup
+    Pc, Pp = build(True), build(False)
+    for _ in range(5):
+        theta = [[rng.uniform(0, 1)], [rng.uniform(0, 0.2)]]
+        tau = [rng.uniform(0, 4)]
+        _assert_same(_evaluate(Pc, [0.8], 0.0, theta, tau, None), _evaluate(Pp, [0.8], 0.0, theta, tau, None))
+
+
+def test_model_that_disagrees_is_rejected(blowup):
+    _, build, calm, cubic = blowup
+    wrong = sqpbmpc.Behavior(lambda x, th: -2.0 * x, 1, name="too fast")
+    P = build(True, behaviors=(wrong, cubic))
+    with pytest.raises(ProblemDefinitionError, match="disagrees with the problem's f on interval 0"):
+        P.cost([1.0], 0.0, [[1.0], [1.0]], [1.0])
+
+
+def test_model_with_wrong_shapes_is_rejected(blowup):
+    _, _, calm, _ = blowup
+
+    @numba.njit
+    def rhs(i, x, th, env):
+        return np.zeros(2), 0.0
+
+    @numba.njit
+    def jac(i, x, th, env):
+        return np.zeros((1, 1)), np.zeros((1, 1)), np.zeros(1), np.zeros(1)
+
+    P = sqpbmpc.SwitchedProblem([calm], lambda x, th, e: 0.0, lambda x, e: 0.0, 1.0,
+                                compiled=CompiledModel(rhs, jac))
+    with pytest.raises(ProblemDefinitionError, match=r"f of shape \(2,\)"):
+        P.cost([1.0], 0.0, [[1.0]], [])
+
+
+def test_compiled_model_arguments_are_checked(blowup):
+    model, _, calm, _ = blowup
+    with pytest.raises(ProblemDefinitionError, match="numba-jitted"):
+        CompiledModel(lambda i, x, th, env: (x, 0.0), model.jac)
+    with pytest.raises(ProblemDefinitionError, match="CompiledModel"):
+        sqpbmpc.SwitchedProblem([calm], lambda x, th, e: 0.0, lambda x, e: 0.0, 1.0, compiled=object())
+    with pytest.raises(ProblemDefinitionError, match="True, False or None"):
+        use_compiled("yes")
+    assert use_compiled(None) and use_compiled(True) and not use_compiled(False)
+
+
+def test_env_that_is_not_an_array_takes_the_plain_path(rng):
+    sc = navigation_problem("forest", 1)
+    model = sc.problem.compiled
+    scan = sc.sense(np.array([2.0, 0.0, 0.0]))
+    assert scan.shape[0] > 0
+    assert model.env_array(None).shape == (0, 2)
+    assert model.env_array(scan.tolist()) is None and model.env_array(scan.ravel()) is None
+    np.testing.assert_array_equal(model.env_array(scan.astype(np.float32)), scan.astype(np.float32))
+    theta, tau = random_plan(sc, rng, env=scan)
+    J_array = sc.problem.cost(sc.x0, 0.0, theta, tau, scan)
+    J_list = sc.problem.cost(sc.x0, 0.0, theta, tau, scan.tolist())
+    assert J_list == pytest.approx(J_array, rel=RTOL)
+
+
+def test_time_evaluations_reports_both_paths():
+    for compiled in (True, False):
+        sc = orbit_problem(1, compiled=compiled, steps_per_interval=5)
+        r = time_evaluations(sc.problem, sc.x0, 0.0, sc.theta0, sc.initial_tau(), repeat=2, min_time=0.0)
+        assert r["compiled"] is compiled
+        assert r["cost_s"] > 0 and r["gradient_s"] > 0 and r["first_call_s"] > 0
+        assert r["gradient_over_cost"] == pytest.approx(r["gradient_s"] / r["cost_s"])
+        assert r["forward_s"] > 0 and r["backward_s"] > 0 and r["number"] >= 1
