@@ -140,7 +140,7 @@ def simulate_closed_loop(controller: MPCController, x0, t0: float, duration: flo
         clr = clearance(x) if clearance is not None else np.inf
         log.rows.append(dict(
             step=k, t=t, x=x.copy(), behavior=step.behavior, theta=th.copy(),
-            tau=step.plan_tau.copy(), predicted_cost=res.fun if res is not None else np.nan,
+            tau=step.plan_tau.copy(), plan_theta=[a.copy() for a in step.plan_theta], predicted_cost=res.fun if res is not None else np.nan,
             nit=res.nit if res is not None else 0, nfev=res.nfev if res is not None else 0,
             njev=res.njev if res is not None else 0, solve_time=solve_time,
             status=res.status if res is not None else -2, ok=step.ok,

@@ -28,8 +28,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, fields
-from types import MappingProxyType
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Iterator, Mapping
 
 import numpy as np
 
@@ -51,6 +50,31 @@ STATUS_MESSAGES = {
     5: "stopped: no descent step found (line search and gradient step failed)",
     6: "failed: the initial plan could not be simulated",
 }
+
+
+class _FrozenMapping(Mapping):
+    """A read-only, picklable copy of a mapping."""
+
+    def __init__(self, data: Mapping):
+        self._data = dict(data)
+
+    def __getitem__(self, key):
+        return self._data[key]
+
+    def __iter__(self) -> Iterator:
+        return iter(self._data)
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def __repr__(self) -> str:
+        return repr(self._data)
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Mapping) and dict(self) == dict(other)
+
+    def __hash__(self) -> int:
+        return hash(tuple(sorted(self._data.items(), key=repr)))
 
 
 @dataclass(frozen=True)
@@ -114,7 +138,7 @@ class SQPOptions:
                 raise InvalidArgumentError(f"SQPOptions.{name} must be a non-negative integer, got {v!r}")
         if self.qp_tol is not None and not self.qp_tol > 0:
             raise InvalidArgumentError(f"SQPOptions.qp_tol must be positive or None, got {self.qp_tol!r}")
-        object.__setattr__(self, "qp_options", MappingProxyType(dict(self.qp_options)))
+        object.__setattr__(self, "qp_options", _FrozenMapping(self.qp_options))
         object.__setattr__(self, "qp_fallbacks", tuple(self.qp_fallbacks))
 
     def replace(self, **changes) -> "SQPOptions":

@@ -165,7 +165,7 @@ def _figures(outdir: Path, results) -> dict:
             ax.set_title(env, fontsize=10)
             ax.legend(fontsize=7, loc="lower right")
             ax.set_xlim(-1, 11)
-            ax.set_ylim(-4.5, 5)
+            ax.set_ylim(-4.5, 6)
         figs["fig5"] = "fig5_environments.png"
         atomic_savefig(fig, outdir / figs["fig5"])
         # Fig. 6: navigation cost against N per environment.
@@ -192,7 +192,7 @@ def _figures(outdir: Path, results) -> dict:
             ax.plot(xp[:, 0], xp[:, 1], color="tab:orange", lw=2)
             ax.set_title(f"{r7.spec.env}, N = {r7.spec.switches}, t = {row['t']:.1f} s", fontsize=9)
             ax.set_xlim(-1, 11)
-            ax.set_ylim(-4.5, 5)
+            ax.set_ylim(-4.5, 6)
         figs["fig7"] = "fig7_plans.png"
         atomic_savefig(fig, outdir / figs["fig7"])
     return figs
