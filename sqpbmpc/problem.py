@@ -17,7 +17,7 @@ A :class:`SwitchedProblem` is immutable; the receding-horizon state lives in
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -267,6 +267,21 @@ class Evaluation:
     gradient: Gradient | None
     time_forward: float = 0.0
     time_backward: float = 0.0
+    _sweep: Any = field(default=None, repr=False, compare=False)
+
+    def with_gradient(self) -> "Evaluation":
+        """This evaluation with its gradient, from the stored forward sweep (no new simulation).
+
+        Raises
+        ------
+        SimulationError
+            If the adjoint sweep produces a non-finite gradient.
+        """
+        if self.grad is not None:
+            return self
+        if self._sweep is None:
+            raise InvalidArgumentError("this evaluation kept no forward sweep to differentiate")
+        return self._sweep(self)
 
 
 class SwitchedProblem:
@@ -606,6 +621,10 @@ class SwitchedProblem:
         :math:`[0, \Delta]`. Negative durations are integrated backwards (the
         smooth extension of the cost), which finite-difference checks may use.
 
+        With ``gradient=False`` the forward sweep is kept, so that
+        :meth:`Evaluation.with_gradient` can add the gradient later without
+        simulating again (a line search evaluates trial points this way).
+
         With a :attr:`compiled` model, the simulation and the adjoint sweep run
         compiled when ``env`` is ``None`` or an array; the switch and terminal
         costs always come from the Python objects, with ``env`` as given.
@@ -652,26 +671,30 @@ class SwitchedProblem:
         traj = Trajectory(times, xs, self._grid_interval.copy(), lint, phi, psi)
         J = traj.cost
         t_forward = time.perf_counter() - t_start
-        if not gradient:
-            return Evaluation(J, None, traj, None, t_forward)
-        t_start = time.perf_counter()
-        lam_end = np.asarray(self._terminal.grad_x(x_end, env), dtype=float)
-        if env_c is not None:
-            lam, gth, gdur = self._compiled.adjoint(stages, kf, kl, dur, K, th, self._off, env_c, lam_end)
-        else:
-            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-                lam, gth, gdur = rk4_adjoint(stages, kf, kl, dur, K, th, self._off, env, self._jac, lam_end)
-        for i, c in enumerate(self._switch):
-            g_cur, g_prev = c.grad(thetas[i + 1], thetas[i])
-            gth[self._off[i + 1] : self._off[i + 2]] += g_cur
-            gth[self._off[i] : self._off[i + 1]] += g_prev
-        gs = gdur[:-1] - gdur[1:]
-        grad = np.concatenate((gth, gs))
-        if not np.all(np.isfinite(grad)):
-            raise SimulationError("the adjoint sweep produced a non-finite gradient")
-        structured = Gradient([gth[self._off[i] : self._off[i + 1]].copy() for i in range(lay.n_intervals)],
-                              gs.copy(), gdur, lam)
-        return Evaluation(J, grad, traj, structured, t_forward, time.perf_counter() - t_start)
+
+        def sweep(ev: Evaluation) -> Evaluation:
+            t_back = time.perf_counter()
+            lam_end = np.asarray(self._terminal.grad_x(x_end, env), dtype=float)
+            if env_c is not None:
+                lam, gth, gdur = self._compiled.adjoint(stages, kf, kl, dur, K, th, self._off, env_c, lam_end)
+            else:
+                with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                    lam, gth, gdur = rk4_adjoint(stages, kf, kl, dur, K, th, self._off, env, self._jac, lam_end)
+            for i, c in enumerate(self._switch):
+                g_cur, g_prev = c.grad(thetas[i + 1], thetas[i])
+                gth[self._off[i + 1] : self._off[i + 2]] += g_cur
+                gth[self._off[i] : self._off[i + 1]] += g_prev
+            gs = gdur[:-1] - gdur[1:]
+            grad = np.concatenate((gth, gs))
+            if not np.all(np.isfinite(grad)):
+                raise SimulationError("the adjoint sweep produced a non-finite gradient")
+            structured = Gradient([gth[self._off[i] : self._off[i + 1]].copy() for i in range(lay.n_intervals)],
+                                  gs.copy(), gdur, lam)
+            return Evaluation(ev.fun, grad, ev.trajectory, structured, ev.time_forward,
+                              time.perf_counter() - t_back)
+
+        ev = Evaluation(J, None, traj, None, t_forward, 0.0, sweep)
+        return sweep(ev) if gradient else ev
 
     def _prepare(self, x0, t0, theta, tau) -> tuple[np.ndarray, float, np.ndarray]:
         t0 = self._validate_t0(t0)

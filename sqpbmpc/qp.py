@@ -156,21 +156,23 @@ def project_feasible(z: np.ndarray, lb: np.ndarray, ub: np.ndarray, n_theta: int
     return points a hair inside an active constraint; snapping identifies the
     active set, so that bounds active at the optimum are hit exactly.
     """
-    snap = np.broadcast_to(np.asarray(snap, dtype=float), z.shape)
-    out = np.empty_like(z)
-    th = np.minimum(np.maximum(z[:n_theta], lb), ub)
-    sn = snap[:n_theta]
-    th = np.where(th - lb <= sn, lb, np.where(ub - th <= sn, ub, th))
-    out[:n_theta] = th
-    s = z[n_theta:]
-    if s.size:
-        s = np.minimum(np.maximum(isotonic_projection(s), s_lo), s_hi)
+    out = np.minimum(np.maximum(z, np.concatenate((lb, [s_lo] * (z.size - n_theta)))),
+                     np.concatenate((ub, [s_hi] * (z.size - n_theta))))
+    s = out[n_theta:]
+    if s.size > 1 and np.any(s[1:] < s[:-1]):
+        s[:] = np.minimum(np.maximum(isotonic_projection(z[n_theta:]), s_lo), s_hi)
+    if np.any(snap):
+        snap = np.broadcast_to(np.asarray(snap, dtype=float), z.shape)
+        th = out[:n_theta]
+        sn = snap[:n_theta]
+        th[:] = np.where(th - lb <= sn, lb, np.where(ub - th <= sn, ub, th))
         ss = snap[n_theta:]
-        s = np.where(s - s_lo <= ss, s_lo, np.where(s_hi - s <= ss, s_hi, s))
+        s[:] = np.where(s - s_lo <= ss, s_lo, np.where(s_hi - s <= ss, s_hi, s))
         for k in range(1, s.size):
             if s[k] - s[k - 1] <= ss[k]:
                 s[k] = s[k - 1]
-        out[n_theta:] = np.maximum.accumulate(s)
+    if s.size > 1:
+        s[:] = np.maximum.accumulate(s)
     return out
 
 

@@ -44,6 +44,7 @@ STATUS_MESSAGES = {
     -1: "in progress (intermediate result handed to the callback)",
     0: "converged: projected-gradient norm below tol",
     1: "converged: step below step_tol",
+    7: "converged: relative cost decrease below ftol",
     2: "stopped: iteration budget max_iter reached",
     3: "stopped: time budget max_time reached",
     4: "stopped by the callback",
@@ -89,6 +90,9 @@ class SQPOptions:
     max_time: float = math.inf
     #: Stop when the accepted step is at most this (infinity norm).
     step_tol: float = 1e-12
+    #: Stop when an accepted step lowers the cost by at most ``ftol * max(1, |J|)`` (0: off).
+    #: Receding-horizon use wants this: the next step re-plans anyway.
+    ftol: float = 0.0
     #: Armijo sufficient-decrease constant :math:`c_1`.
     armijo: float = 1e-4
     #: Backtracking factor of the line search.
@@ -130,6 +134,8 @@ class SQPOptions:
             raise InvalidArgumentError(f"SQPOptions.qp_violation_tol must be > 0, got {self.qp_violation_tol!r}")
         if not (self.active_tol >= 0.0):
             raise InvalidArgumentError(f"SQPOptions.active_tol must be >= 0, got {self.active_tol!r}")
+        if not (self.ftol >= 0.0):
+            raise InvalidArgumentError(f"SQPOptions.ftol must be >= 0, got {self.ftol!r}")
         if not (self.step_tol >= 0.0):
             raise InvalidArgumentError(f"SQPOptions.step_tol must be >= 0, got {self.step_tol!r}")
         for name in ("max_iter", "max_backtracks"):
@@ -167,7 +173,7 @@ class SQPResult:
     jac : ndarray
         :math:`\\nabla J` at ``x``.
     success : bool
-        Whether a convergence test was met (status 0 or 1).
+        Whether a convergence test was met (status 0, 1 or 7).
     status : int
         See :data:`STATUS_MESSAGES`.
     message : str
@@ -349,6 +355,13 @@ def solve_sqp(
         cnt.t_adj += ev.time_backward
         return ev
 
+    def gradient_of(ev):
+        """The gradient of an evaluated point, from its stored forward sweep."""
+        ev = ev.with_gradient()
+        cnt.njev += 1
+        cnt.t_adj += ev.time_backward
+        return ev
+
     snap = options.active_tol * _variable_scale(problem)
     viol_tol = options.qp_violation_tol * float(np.max(_variable_scale(problem), initial=1.0))
 
@@ -365,7 +378,7 @@ def solve_sqp(
         g = ev.grad if ev is not None and ev.grad is not None else np.full(n, np.nan)
         return SQPResult(
             theta=th, tau=tau, fun=ev.fun if ev is not None else math.nan,
-            x=np.concatenate((w[:nt], tau)), jac=g, success=status in (0, 1), status=status,
+            x=np.concatenate((w[:nt], tau)), jac=g, success=status in (0, 1, 7), status=status,
             message=msg, nit=nit, nfev=cnt.nfev, njev=cnt.njev,
             kkt_residual=chi(w, g) if ev is not None else math.inf,
             max_qp_violation=cnt.max_violation, qp_failures=cnt.qp_failures, qp_solves=cnt.qp_solves,
@@ -405,14 +418,15 @@ def solve_sqp(
                 status = 5
                 break
             cnt.fallbacks.append("gradient")
-        alpha, z_new, f_new = accepted
+        alpha, z_new, ev_new = accepted
         try:
-            ev_new = evaluate(z_new, True)
-        except SimulationError:  # the line search already simulated this point
+            ev_new = gradient_of(ev_new)
+        except SimulationError:  # a non-finite adjoint at an accepted point
             status = 5
             break
         step = z_new - z
         bfgs.update(step, ev_new.grad - g)
+        f_old = ev.fun
         z, ev = z_new, ev_new
         nit += 1
         if callback is not None:
@@ -423,6 +437,9 @@ def solve_sqp(
                 break
         if np.max(np.abs(step)) <= options.step_tol:
             status = 1
+            break
+        if options.ftol > 0.0 and f_old - ev.fun <= options.ftol * max(1.0, abs(ev.fun)):
+            status = 7
             break
     else:
         if chi(z, ev.grad) <= options.tol:
@@ -456,18 +473,21 @@ def _line_search(evaluate, project, z, f0, g, d, options, t_start):
     """Backtracking Armijo search along ``d``; a non-finite trial is a rejected step.
 
     Trial points are projected again, so that rounding in ``z + alpha d`` cannot
-    move them off the feasible set by an ulp.
+    move them off the feasible set by an ulp. Returns ``(alpha, point,
+    evaluation)`` for the accepted point (whose gradient the caller adds from
+    the stored forward sweep), or ``None``.
     """
     slope = float(g @ d)
     alpha = 1.0
     for _ in range(options.max_backtracks + 1):
         trial = project(z + alpha * d)
         try:
-            f = evaluate(trial, False).fun
+            ev = evaluate(trial, False)
+            f = ev.fun
         except SimulationError:
             f = math.inf
         if f <= f0 + options.armijo * alpha * slope:
-            return alpha, trial, f
+            return alpha, trial, ev
         if time.perf_counter() - t_start >= options.max_time:
             return None
         alpha *= options.backtrack

@@ -261,3 +261,24 @@ def test_initial_simulation_failure_is_reported():
     P = sqpbmpc.SwitchedProblem([blow], lambda x, th, e: 0.0, lambda x, e: float(x @ x), 4.0)
     res = solve_sqp(P, [1.0], 0.0, [[50.0]], [])
     assert res.status == 6 and not res.success and "interval 0" in res.message
+
+
+def test_projection_is_the_exact_euclidean_projection(rng):
+    """project_feasible against a QP solved to machine precision, on random points."""
+    lb = np.array([0.0, -1.0, -np.inf])
+    ub = np.array([1.0, 2.0, np.inf])
+    for _ in range(200):
+        N = int(rng.integers(1, 6))
+        z = rng.normal(scale=3.0, size=3 + N)
+        p = sqpbmpc.project_feasible(z, lb, ub, 3, 0.1, 4.0)
+        G = np.zeros((N - 1, 3 + N))
+        for k in range(N - 1):
+            G[k, 3 + k], G[k, 4 + k] = 1.0, -1.0
+        qlb = np.concatenate((lb, np.full(N, 0.1)))
+        qub = np.concatenate((ub, np.full(N, 4.0)))
+        ref = qpsolvers.solve_qp(np.eye(3 + N), -z, G if N > 1 else None, np.zeros(N - 1) if N > 1 else None,
+                                 lb=np.where(np.isfinite(qlb), qlb, -1e9), ub=np.where(np.isfinite(qub), qub, 1e9),
+                                 solver="quadprog")
+        np.testing.assert_allclose(p, ref, atol=1e-9)
+        assert np.all(p[:3] >= lb) and np.all(p[:3] <= ub)
+        assert p[3] >= 0.1 and p[-1] <= 4.0 and np.all(np.diff(p[3:]) >= 0.0)
