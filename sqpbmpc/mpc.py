@@ -77,7 +77,7 @@ class MPCController:
     qp_solver : str or callable, default "osqp"
         QP backend (see :func:`~sqpbmpc.solve_sqp`).
     options : SQPOptions, optional
-        SQP settings for every step.
+        SQP settings for every step (default :meth:`SQPOptions.for_mpc`).
     theta0 : sequence of N + 1 array_like, optional
         Parameters for the first step (default: the middle of finite bounds, else 0).
     min_first_interval : float or None, optional
@@ -103,7 +103,7 @@ class MPCController:
         if not (0.0 < dt <= problem.horizon) or not math.isfinite(dt):
             raise InvalidArgumentError(f"dt must lie in (0, horizon = {problem.horizon}], got {dt}")
         resolve_backend(qp_solver)
-        options = SQPOptions() if options is None else options
+        options = SQPOptions.for_mpc() if options is None else options
         if not isinstance(options, SQPOptions):
             raise InvalidArgumentError(f"options must be an SQPOptions, not {type(options).__name__}")
         changes = {}

@@ -147,6 +147,19 @@ class SQPOptions:
         object.__setattr__(self, "qp_options", _FrozenMapping(self.qp_options))
         object.__setattr__(self, "qp_fallbacks", tuple(self.qp_fallbacks))
 
+    @classmethod
+    def for_mpc(cls, **changes) -> "SQPOptions":
+        """Real-time settings for receding-horizon use, the default of :class:`~sqpbmpc.MPCController`.
+
+        ``ftol = 1e-5`` and ``max_iter = 25``: each step is warm-started from
+        the previous plan and re-planned ``dt`` later, so the last digits of the
+        optimum are not worth iterations. Measured on the reference problems
+        (``docs/performance``), this stops after a median of 4 to 6
+        iterations with closed-loop costs equal to full convergence within run
+        to run scatter. Any field can be overridden.
+        """
+        return cls(**{"ftol": 1e-5, "max_iter": 25, **changes})
+
     def replace(self, **changes) -> "SQPOptions":
         """A copy with some fields changed."""
         known = {f.name for f in fields(self)}
