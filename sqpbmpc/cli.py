@@ -8,6 +8,7 @@ from typing import Sequence
 
 from . import __version__
 from .exceptions import SQPBMPCError
+from .qp import DEFAULT_QP_SOLVER
 
 __all__ = ["main"]
 
@@ -46,7 +47,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--env", choices=["forest", "gap", "zigzag"], default=None,
                      help="navigation environment (default forest)")
     run.add_argument("--switches", type=_nonneg_int, default=2, help="number of switch times N (default 2)")
-    run.add_argument("--qp-solver", default="osqp", help="QP backend (see 'sqpbmpc solvers')")
+    run.add_argument("--qp-solver", default=DEFAULT_QP_SOLVER,
+                     help=f"QP backend (see 'sqpbmpc solvers'; default {DEFAULT_QP_SOLVER})")
     run.add_argument("--paper-cost", action="store_true", help="orbit: the paper's exact cost (rho_r = 0)")
     run.add_argument("--out", default="run", help="output folder (default ./run)")
     run.add_argument("--force", action="store_true", help="overwrite earlier results in --out")
@@ -54,9 +56,14 @@ def _parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("reproduce", help="run the paper's experiments and write the report")
     rep.add_argument("--out", default="results", help="output folder (default ./results)")
     rep.add_argument("--quick", action="store_true", help="the short version (a few minutes)")
-    rep.add_argument("--qp-solver", default="osqp", help="QP backend of every MPC step")
+    rep.add_argument("--qp-solver", default=DEFAULT_QP_SOLVER, help="QP backend of every MPC step")
     rep.add_argument("--jobs", type=_positive_int, default=1, help="closed loops run in parallel")
     rep.add_argument("--force", action="store_true", help="overwrite an earlier report in --out")
+    bench = sub.add_parser("bench", help="print the performance table and the targets")
+    bench.add_argument("--quick", action="store_true", help="fewer repeats and shorter runs")
+    bench.add_argument("--qp-solver", default=DEFAULT_QP_SOLVER, help="backend of the MPC-step comparisons")
+    bench.add_argument("--no-casadi", action="store_true", help="skip the CasADi + IPOPT comparison")
+    bench.add_argument("--out", default=None, help="also write the table (markdown) and figures (JSON) here")
     return p
 
 
@@ -101,6 +108,22 @@ def main(argv: Sequence[str] | None = None) -> int:
             checked = sum(1 for c in data["claims"] if c["holds"] is not None)
             print(f"wrote {args.out}/report.md and results.json ({len(data['cases'])} closed loops, "
                   f"{held} of {checked} claims hold)")
+            return 0
+        if args.command == "bench":
+            from .bench import run_benchmarks
+            from .qp import resolve_backend
+
+            resolve_backend(args.qp_solver)  # fail at once, not after minutes of benchmarks
+            rep = run_benchmarks(quick=args.quick, qp_solver=args.qp_solver, echo=_echo,
+                                 casadi=not args.no_casadi)
+            print(rep.text, end="")
+            if args.out:
+                from pathlib import Path
+
+                from .experiments.io import atomic_write_json, atomic_write_text
+
+                atomic_write_text(Path(args.out) / "bench.md", rep.text)
+                atomic_write_json(Path(args.out) / "bench.json", rep.figures)
             return 0
     except SQPBMPCError as exc:
         print(f"sqpbmpc: error: {exc}", file=sys.stderr)

@@ -41,13 +41,22 @@ __all__ = [
     "QPSubproblem",
     "QPStep",
     "project_feasible",
+    "FeasibleSet",
     "isotonic_projection",
     "available_qp_solvers",
+    "DEFAULT_QP_SOLVER",
     "tolerance_options",
     "resolve_backend",
 ]
 
 QPBackend = Callable[[qpsolvers.Problem], qpsolvers.Solution]
+
+
+#: The default QP backend. DAQP (a dual active-set method for small dense QPs)
+#: solves this library's QPs fastest and to machine precision: a median of
+#: 18 us against 43 us for quadprog, 0.7 ms for OSQP and 0.9 ms for Clarabel on
+#: the QPs of the reference problems (``sqpbmpc bench``, docs/performance).
+DEFAULT_QP_SOLVER = "daqp"
 
 
 def available_qp_solvers() -> list[str]:
@@ -142,6 +151,8 @@ def project_feasible(z: np.ndarray, lb: np.ndarray, ub: np.ndarray, n_theta: int
                      s_lo: float, s_hi: float, snap: np.ndarray | float = 0.0) -> np.ndarray:
     r"""Exact Euclidean projection onto the parameter box and the ordered switch times.
 
+    ``lb`` and ``ub`` are the parameter bounds (or the bounds of the whole of
+    ``z``, switch-time part included, as :class:`FeasibleSet` prepares them).
     The parameters are clipped to ``[lb, ub]``; the switch times are projected
     onto :math:`\{s_{lo} \le s_1 \le \dots \le s_N \le s_{hi}\}` by isotonic
     regression followed by clipping, which is the exact projection onto that
@@ -156,8 +167,13 @@ def project_feasible(z: np.ndarray, lb: np.ndarray, ub: np.ndarray, n_theta: int
     return points a hair inside an active constraint; snapping identifies the
     active set, so that bounds active at the optimum are hit exactly.
     """
-    out = np.minimum(np.maximum(z, np.concatenate((lb, [s_lo] * (z.size - n_theta)))),
-                     np.concatenate((ub, [s_hi] * (z.size - n_theta))))
+    if lb.shape[0] == z.shape[0]:  # bounds of the whole of z, prepared by FeasibleSet
+        zlb, zub = lb, ub
+        lb, ub = lb[:n_theta], ub[:n_theta]
+    else:
+        zlb = np.concatenate((lb, [s_lo] * (z.size - n_theta)))
+        zub = np.concatenate((ub, [s_hi] * (z.size - n_theta)))
+    out = np.minimum(np.maximum(z, zlb), zub)
     s = out[n_theta:]
     if s.size > 1 and np.any(s[1:] < s[:-1]):
         s[:] = np.minimum(np.maximum(isotonic_projection(z[n_theta:]), s_lo), s_hi)
@@ -174,6 +190,30 @@ def project_feasible(z: np.ndarray, lb: np.ndarray, ub: np.ndarray, n_theta: int
     if s.size > 1:
         s[:] = np.maximum.accumulate(s)
     return out
+
+
+class FeasibleSet:
+    """The parameter box and the ordered switch times, with the exact projection onto them.
+
+    Parameters
+    ----------
+    lb, ub : ndarray
+        Parameter bounds.
+    n_switches : int
+        ``N``.
+    s_lo, s_hi : float
+        Range of the relative switch times.
+    """
+
+    def __init__(self, lb: np.ndarray, ub: np.ndarray, n_switches: int, s_lo: float, s_hi: float):
+        self.n_theta = lb.shape[0]
+        self.s_lo, self.s_hi = float(s_lo), float(s_hi)
+        self.zlb = np.concatenate((lb, np.full(n_switches, self.s_lo)))
+        self.zub = np.concatenate((ub, np.full(n_switches, self.s_hi)))
+
+    def project(self, z: np.ndarray, snap: np.ndarray | float = 0.0) -> np.ndarray:
+        """:func:`project_feasible` onto this set."""
+        return project_feasible(z, self.zlb, self.zub, self.n_theta, self.s_lo, self.s_hi, snap)
 
 
 @dataclass(frozen=True)
@@ -263,9 +303,9 @@ class QPSubproblem:
         hi = np.minimum(self.zub - z, self.max_step)
         return h, np.minimum(lo, 0.0), np.maximum(hi, 0.0)
 
-    def violation(self, z: np.ndarray, d: np.ndarray) -> float:
-        """Largest violation of the QP's constraints by the step ``d`` at ``z``."""
-        h, lo, hi = self.rhs(z)
+    def violation(self, z: np.ndarray, d: np.ndarray, rhs=None) -> float:
+        """Largest violation of the QP's constraints by the step ``d`` at ``z`` (``rhs``: precomputed)."""
+        h, lo, hi = self.rhs(z) if rhs is None else rhs
         v = max(0.0, float(np.max(lo - d, initial=0.0)), float(np.max(d - hi, initial=0.0)))
         if h is not None:
             v = max(v, float(np.max(self.G_dense @ d - h, initial=0.0)))
@@ -276,7 +316,8 @@ class QPSubproblem:
         """Solve the QP for the step at ``z``; never raises for a backend failure."""
         import time
 
-        h, lo, hi = self.rhs(z)
+        rhs = self.rhs(z)
+        h, lo, hi = rhs
         sparse = backend is None and solver in qpsolvers.sparse_solvers and solver not in qpsolvers.dense_solvers
         P = sp.csc_matrix(B) if sparse else B
         G = (self.G_sparse if sparse else self.G_dense) if h is not None else None
@@ -300,5 +341,5 @@ class QPSubproblem:
         if d.shape != (self.n,) or not np.all(np.isfinite(d)):
             return QPStep(None, False, math.inf, solver, "backend returned a non-finite or misshapen point",
                           elapsed)
-        return QPStep(d, True, self.violation(z, d), solver, "", elapsed)
+        return QPStep(d, True, self.violation(z, d, rhs), solver, "", elapsed)
 

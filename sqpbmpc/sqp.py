@@ -35,7 +35,7 @@ import numpy as np
 from .exceptions import InvalidArgumentError, SimulationError
 from .hessian import DampedBFGS
 from .problem import Evaluation, SwitchedProblem
-from .qp import QPSubproblem, available_qp_solvers, project_feasible, resolve_backend, tolerance_options
+from .qp import DEFAULT_QP_SOLVER, FeasibleSet, QPSubproblem, available_qp_solvers, resolve_backend, tolerance_options
 
 __all__ = ["SQPOptions", "SQPResult", "solve_sqp", "STATUS_MESSAGES"]
 
@@ -269,7 +269,7 @@ def solve_sqp(
     theta0,
     tau0,
     env: Any = None,
-    qp_solver: str | Callable = "osqp",
+    qp_solver: str | Callable = DEFAULT_QP_SOLVER,
     options: SQPOptions | None = None,
     *,
     hessian: np.ndarray | SQPResult | None = None,
@@ -292,7 +292,7 @@ def solve_sqp(
         Initial absolute switch times (projected onto the ordered set if needed).
     env : object, optional
         Environment data :math:`O(t_0)`, frozen during the solve.
-    qp_solver : str or callable, default "osqp"
+    qp_solver : str or callable, default :data:`~sqpbmpc.qp.DEFAULT_QP_SOLVER` ("daqp")
         A name in :data:`qpsolvers.available_solvers`, or a callable
         ``backend(problem: qpsolvers.Problem) -> qpsolvers.Solution``.
     options : SQPOptions, optional
@@ -342,7 +342,8 @@ def solve_sqp(
     if tau_arr.shape != (N,) or not np.all(np.isfinite(tau_arr)):
         raise InvalidArgumentError(f"tau0 must be {N} finite switch times, got {tau0!r}")
     lb, ub = problem.params_lower, problem.params_upper
-    z = project_feasible(np.concatenate((theta_flat, tau_arr - t0)), lb, ub, nt, s_lo, H)
+    feasible = FeasibleSet(lb, ub, N, s_lo, H)
+    z = feasible.project(np.concatenate((theta_flat, tau_arr - t0)))
     n = z.size
 
     if isinstance(hessian, SQPResult):
@@ -379,7 +380,7 @@ def solve_sqp(
     viol_tol = options.qp_violation_tol * float(np.max(_variable_scale(problem), initial=1.0))
 
     def project(w, snap_active=False):
-        return project_feasible(w, lb, ub, nt, s_lo, H, snap if snap_active else 0.0)
+        return feasible.project(w, snap if snap_active else 0.0)
 
     def chi(w, g):
         return float(np.max(np.abs(project(w - g) - w), initial=0.0))

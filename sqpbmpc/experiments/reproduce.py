@@ -11,13 +11,14 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
+from ..qp import DEFAULT_QP_SOLVER
 from .io import atomic_savefig, atomic_write_json, atomic_write_text, prepare_output_dir
 from .runner import ENV_NAMES, CaseResult, CaseSpec, build_scenario, run_case, write_case
 
 __all__ = ["reproduction_cases", "reproduce"]
 
 
-def reproduction_cases(quick: bool = False, qp_solver: str = "osqp") -> list[CaseSpec]:
+def reproduction_cases(quick: bool = False, qp_solver: str = DEFAULT_QP_SOLVER) -> list[CaseSpec]:
     """The closed loops behind the paper's figures.
 
     Full: orbit N = 0..3 with the default cost and with the paper's exact cost
@@ -54,7 +55,7 @@ def _run_all(cases, jobs: int, echo) -> list[CaseResult]:
     return results
 
 
-def reproduce(out="results", quick: bool = False, qp_solver: str = "osqp", jobs: int = 1,
+def reproduce(out="results", quick: bool = False, qp_solver: str = DEFAULT_QP_SOLVER, jobs: int = 1,
               force: bool = False, echo=print) -> dict:
     """Run the paper's experiments and write ``report.md``, ``results.json`` and the figures.
 

@@ -1,0 +1,337 @@
+"""``sqpbmpc bench``: the performance table, with every target and whether it is met.
+
+Timings are taken in one process, one after the other, so that figures that are
+compared (plain against compiled, one backend against another, sqpbmpc against
+CasADi + IPOPT) are ratios measured under the same load. Each figure is the
+best of several repeats unless it says median or p90.
+"""
+
+from __future__ import annotations
+
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+import qpsolvers
+
+from . import __version__
+from .benchmark import time_evaluations
+from .closedloop import simulate_closed_loop
+from .mpc import MPCController
+from .qp import DEFAULT_QP_SOLVER, available_qp_solvers, tolerance_options
+from .sqp import SQPOptions, solve_sqp
+
+__all__ = ["run_benchmarks", "BenchReport", "TARGETS"]
+
+#: The performance targets of the project (issue 7), as (key, description, limit).
+TARGETS = (
+    ("orbit_step_median_ms", "MPC step, orbit N=2 warm: median <= 5 ms", 5.0),
+    ("orbit_step_p90_ms", "MPC step, orbit N=2 warm: p90 <= 15 ms", 15.0),
+    ("navigation_step_median_ms", "MPC step, navigation N=2: median <= 3 ms", 3.0),
+    ("gradient_over_cost", "one gradient <= 4 cost evaluations (orbit N=2)", 4.0),
+    ("casadi_speedup_orbit", "at least 10x faster per MPC step than CasADi + IPOPT (orbit N=2)", 10.0),
+    ("casadi_speedup_navigation", "at least 10x faster per MPC step than CasADi + IPOPT (navigation N=2)", 10.0),
+)
+
+
+@dataclass
+class BenchReport:
+    """All figures of one benchmark run, and the rendered table."""
+
+    sections: dict = field(default_factory=dict)
+    figures: dict = field(default_factory=dict)
+    lines: list = field(default_factory=list)
+
+    def add(self, line: str = "") -> None:
+        self.lines.append(line)
+
+    def table(self, header, rows) -> None:
+        self.add("| " + " | ".join(header) + " |")
+        self.add("|" + "|".join("---" for _ in header) + "|")
+        for r in rows:
+            self.add("| " + " | ".join(str(c) for c in r) + " |")
+        self.add()
+
+    @property
+    def text(self) -> str:
+        return "\n".join(self.lines) + "\n"
+
+
+def _scenarios(N: int, env: str = "forest", **over):
+    from problems import navigation_problem, orbit_problem
+
+    return orbit_problem(N, **over), navigation_problem(env, N)
+
+
+def _plan(sc):
+    tau = sc.initial_tau(0.0)
+    return sc.x0, sc.theta0, tau, sc.sense(sc.x0)
+
+
+def _bench_evaluations(rep: BenchReport, quick: bool) -> None:
+    from problems import navigation_problem, orbit_problem
+
+    rep.add("## Cost and gradient evaluation")
+    rows = []
+    for label, build in (("orbit N=2", lambda c: orbit_problem(2, compiled=c)),
+                         ("navigation forest N=2", lambda c: navigation_problem("forest", 2, compiled=c,
+                                                                                 x0=(4.0, 0.0, 0.0)))):
+        res = {}
+        for compiled in (False, True):
+            sc = build(compiled)
+            x0, th, tau, env = _plan(sc)
+            res[compiled] = time_evaluations(sc.problem, x0, 0.0, th, tau, env, repeat=3 if quick else 7)
+        p, c = res[False], res[True]
+        rows.append([label, "plain", f"{1e6 * p['cost_s']:.0f}", f"{1e6 * p['gradient_s']:.0f}",
+                     f"{p['gradient_over_cost']:.2f}", "-"])
+        rows.append([label, "compiled", f"{1e6 * c['cost_s']:.0f}", f"{1e6 * c['gradient_s']:.0f}",
+                     f"{c['gradient_over_cost']:.2f}", f"{p['gradient_s'] / c['gradient_s']:.0f}x"])
+        if label.startswith("orbit"):
+            rep.figures["gradient_over_cost"] = c["gradient_over_cost"]
+    rep.table(["problem", "path", "cost (us)", "gradient (us)", "gradient / cost", "compiled speed-up"], rows)
+
+
+def _fit(xs, ys):
+    A = np.vstack((xs, np.ones_like(xs))).T
+    coef, *_ = np.linalg.lstsq(A, ys, rcond=None)
+    pred = A @ coef
+    r2 = 1.0 - np.sum((ys - pred) ** 2) / max(np.sum((ys - ys.mean()) ** 2), 1e-300)
+    return coef, r2
+
+
+def _bench_scaling(rep: BenchReport, quick: bool) -> None:
+    from problems import orbit_problem
+
+    rep.add("## Cost growth of one gradient (orbit, compiled)")
+    Ks = np.array([10, 20, 40, 80] if not quick else [10, 40])
+    tK = []
+    for K in Ks:
+        sc = orbit_problem(2, steps_per_interval=int(K))
+        x0, th, tau, env = _plan(sc)
+        tK.append(time_evaluations(sc.problem, x0, 0.0, th, tau, env, repeat=3)["gradient_s"])
+    Ns = np.array([0, 1, 2, 3, 4] if not quick else [0, 4])
+    tN = []
+    for N in Ns:
+        sc = orbit_problem(int(N))
+        x0, th, tau, env = _plan(sc)
+        tN.append(time_evaluations(sc.problem, x0, 0.0, th, tau, env, repeat=3)["gradient_s"])
+    (sK, cK), r2K = _fit(Ks * 3.0, np.array(tK))
+    (sN, cN), r2N = _fit(Ns + 1.0, np.array(tN))
+    rows = [[f"K = {k} (N = 2)", f"{1e6 * t:.0f}"] for k, t in zip(Ks, tK)]
+    rows += [[f"N = {n} (K = 25)", f"{1e6 * t:.0f}"] for n, t in zip(Ns, tN)]
+    rep.table(["grid", "gradient (us)"], rows)
+    rep.add(f"Linear fits: {1e6 * sK:.2f} us per RK4 step + {1e6 * cK:.0f} us (R^2 = {r2K:.4f}); "
+            f"{1e6 * sN:.1f} us per interval + {1e6 * cN:.0f} us (R^2 = {r2N:.4f}).")
+    rep.add()
+    rep.figures.update(slope_per_step_us=1e6 * sK, slope_per_interval_us=1e6 * sN, r2_steps=r2K, r2_intervals=r2N)
+
+
+class _Recorder:
+    """A backend that solves with quadprog and keeps every QP it sees."""
+
+    __name__ = "recorder"
+
+    def __init__(self):
+        self.problems = []
+
+    def __call__(self, problem):
+        self.problems.append(problem)
+        return qpsolvers.solve_problem(problem, solver="quadprog")
+
+
+def _bench_qp(rep: BenchReport, quick: bool) -> dict:
+    import scipy.sparse as sp
+
+    rep.add("## QP solve per backend (the QPs of real SQP solves)")
+    orbit, nav = _scenarios(2)
+    qps = []
+    for sc in (orbit, nav):
+        rec = _Recorder()
+        x0, th, tau, env = _plan(sc)
+        solve_sqp(sc.problem, x0, 0.0, th, tau, env, qp_solver=rec, options=SQPOptions(max_iter=15))
+        qps += rec.problems
+    rows, per = [], {}
+    for name in available_qp_solvers():
+        sparse = name in qpsolvers.sparse_solvers and name not in qpsolvers.dense_solvers
+        opts = tolerance_options(name, 1e-10)
+        times, fails, errs = [], 0, []
+        for prob in qps:
+            P = sp.csc_matrix(prob.P) if sparse else prob.P
+            G = (sp.csc_matrix(prob.G) if sparse else prob.G) if prob.G is not None else None
+            q = qpsolvers.Problem(P, prob.q, G, prob.h, None, None, prob.lb, prob.ub)
+            ref = qpsolvers.solve_problem(prob, solver="quadprog").x
+            best = np.inf
+            for _ in range(2 if quick else 5):
+                t = time.perf_counter()
+                try:
+                    sol = qpsolvers.solve_problem(q, solver=name, **opts)
+                    found = sol.found and sol.x is not None and np.all(np.isfinite(sol.x))
+                except Exception:  # a benchmark records failures instead of stopping
+                    found = False
+                best = min(best, time.perf_counter() - t)
+            if not found:
+                fails += 1
+            else:
+                errs.append(float(np.max(np.abs(sol.x - ref))))
+            times.append(best)
+        per[name] = float(np.median(times))
+        rows.append([name, "sparse" if sparse else "dense", f"{1e6 * np.median(times):.0f}",
+                     f"{1e6 * np.percentile(times, 90):.0f}", f"{fails}/{len(qps)}",
+                     f"{max(errs):.1e}" if errs else "-"])
+    rows.sort(key=lambda r: float(r[2]))
+    rep.table(["backend", "matrices", "median (us)", "p90 (us)", "failed", "max |x - x_quadprog|"], rows)
+    rep.add(f"{len(qps)} QPs (dimension {qps[0].q.size} and {qps[-1].q.size}) recorded from SQP solves of orbit "
+            "and navigation, N = 2, solved with the common tolerance profile (qp_tol = 1e-10).")
+    rep.add()
+    return per
+
+
+def _bench_sqp(rep: BenchReport, quick: bool) -> None:
+    rep.add("## SQP solve per backend, cold and warm start")
+    orbit, nav = _scenarios(2)
+    rows = []
+    backends = available_qp_solvers() if not quick else [b for b in ("daqp", "osqp", "clarabel")
+                                                          if b in available_qp_solvers()]
+    for label, sc in (("orbit N=2", orbit), ("navigation forest N=2", nav)):
+        x0, th, tau, env = _plan(sc)
+        for name in backends:
+            t = time.perf_counter()
+            cold = solve_sqp(sc.problem, x0, 0.0, th, tau, env, qp_solver=name)
+            t_cold = time.perf_counter() - t
+            x1 = x0 + np.array([0.05, 0.02, 0.01])
+            t = time.perf_counter()
+            warm = solve_sqp(sc.problem, x1, 0.0, cold.theta, cold.tau, env, qp_solver=name, hessian=cold)
+            t_warm = time.perf_counter() - t
+            rows.append([label, name, cold.nit, cold.nfev, cold.njev, f"{1e3 * t_cold:.1f}", cold.status,
+                         warm.nit, warm.nfev, f"{1e3 * t_warm:.1f}", warm.status])
+    rep.table(["problem", "backend", "cold iters", "cold cost evals", "cold gradients", "cold (ms)", "cold status",
+               "warm iters", "warm cost evals", "warm (ms)", "warm status"], rows)
+    rep.add("Cold: from the initial plan, to tol = 1e-6. Warm: from the cold solution with a perturbed state "
+            "and the cold solve's BFGS matrix.")
+    rep.add()
+
+
+def _goal_stop(sc):
+    if sc.name != "navigation":
+        return None
+    goal, tol = np.asarray(sc.params["goal"]), float(sc.params["goal_tolerance"])
+    return lambda t, x: bool(np.hypot(*(x[:2] - goal)) < tol)
+
+
+def _closed_loop_steps(sc, qp_solver, duration):
+    """Solve times of the warm-started steps of a closed loop (to the goal for navigation)."""
+    ctl = MPCController(sc.problem, sc.dt, qp_solver=qp_solver, theta0=sc.theta0)
+    log = simulate_closed_loop(ctl, sc.x0, 0.0, duration, sc.sense, sc.clearance, sc.robot_radius,
+                               stop=_goal_stop(sc), keep_plans=False)
+    st = log.column("solve_time")[1:]  # the first step is cold
+    return st, log
+
+
+def _bench_mpc(rep: BenchReport, quick: bool, qp_solver: str) -> None:
+    from problems import navigation_problem, orbit_problem
+
+    rep.add(f"## MPC step (warm-started, default options, backend {qp_solver})")
+    rep.add("Orbit: the whole closed loop; navigation: start to goal. The first (cold) step is left out.")
+    rep.add()
+    rows = []
+    Ns = (2,) if quick else (0, 1, 2, 3, 4)
+    for N in Ns:
+        for label, sc, dur in (("orbit", orbit_problem(N), 10.0 if quick else 20.0),
+                               ("navigation forest", navigation_problem("forest", N), 60.0)):
+            st, log = _closed_loop_steps(sc, qp_solver, dur)
+            med, p90, mx = (1e3 * np.median(st), 1e3 * np.percentile(st, 90), 1e3 * st.max())
+            rows.append([label, N, len(st), f"{med:.2f}", f"{p90:.2f}", f"{mx:.1f}",
+                         f"{np.median(log.column('nit')):.0f}"])
+            if N == 2:
+                key = "orbit" if label == "orbit" else "navigation"
+                rep.figures[f"{key}_step_median_ms"] = med
+                rep.figures[f"{key}_step_p90_ms"] = p90
+    rep.table(["problem", "N", "steps", "median (ms)", "p90 (ms)", "max (ms)", "median SQP iters"], rows)
+
+
+def _bench_casadi(rep: BenchReport, quick: bool, qp_solver: str) -> None:
+    rep.add("## Against CasADi + IPOPT (same horizon, discretization and warm start)")
+    try:
+        from .experiments import casadi_baseline
+    except ImportError as exc:
+        casadi_baseline, why = None, str(exc)
+    else:
+        why = "" if casadi_baseline.casadi_available() else "casadi is not installed"
+    if why:
+        rep.add(f"Not run: {why}. Install the extra: `pip install 'sqpbmpc[casadi]'`.")
+        rep.add()
+        return
+    from problems import navigation_problem, orbit_problem
+
+    rows = []
+    for key, label, build, dur in (("orbit", "orbit N=2", lambda: orbit_problem(2), 6.0 if quick else 20.0),
+                                   ("navigation", "navigation forest N=2", lambda: navigation_problem("forest", 2),
+                                    6.0 if quick else 60.0)):
+        sc = build()
+        ours, log_ours = _closed_loop_steps(sc, qp_solver, dur)
+        ctl = casadi_baseline.CasadiController(sc)
+        log_c = simulate_closed_loop(ctl, sc.x0, 0.0, dur, sc.sense, sc.clearance, sc.robot_radius,
+                                     stop=_goal_stop(sc), keep_plans=False)
+        theirs = log_c.column("solve_time")[1:]
+        failed = int(np.sum(~log_c.column("ok")))
+        speed = np.median(theirs) / np.median(ours)
+        rep.figures[f"casadi_speedup_{key}"] = float(speed)
+        rep.figures[f"casadi_cost_ratio_{key}"] = float(log_ours.closed_loop_cost / log_c.closed_loop_cost)
+        rows.append([label, f"{1e3 * np.median(ours):.2f}", f"{1e3 * np.median(theirs):.2f}", f"{speed:.1f}x",
+                     f"{log_ours.closed_loop_cost:.4f}", f"{log_c.closed_loop_cost:.4f}", failed])
+    rep.table(["problem", "sqpbmpc median (ms)", "CasADi+IPOPT median (ms)", "speed-up", "closed-loop cost (ours)",
+               "closed-loop cost (IPOPT)", "IPOPT failed steps"], rows)
+
+
+def run_benchmarks(quick: bool = False, qp_solver: str = DEFAULT_QP_SOLVER, echo: Callable[[str], Any] = print,
+                   casadi: bool = True) -> BenchReport:
+    """Run every benchmark and return the report (its ``text`` is the printed table).
+
+    Parameters
+    ----------
+    quick : bool
+        Fewer repeats, grids and closed-loop steps.
+    qp_solver : str
+        Backend of the MPC-step and CasADi comparisons.
+    echo : callable
+        Progress lines.
+    casadi : bool
+        Run the CasADi + IPOPT comparison (needs the ``casadi`` extra).
+    """
+    rep = BenchReport()
+    rep.add(f"# sqpbmpc {__version__} benchmark ({'quick' if quick else 'full'})")
+    rep.add()
+    rep.add(f"Machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
+            f"Python {sys.version.split()[0]}, numpy {np.__version__}, qpsolvers {qpsolvers.__version__}.")
+    rep.add()
+    import warnings
+
+    for name, fn in (("evaluations", lambda: _bench_evaluations(rep, quick)),
+                     ("scaling", lambda: _bench_scaling(rep, quick)),
+                     ("qp", lambda: _bench_qp(rep, quick)),
+                     ("sqp", lambda: _bench_sqp(rep, quick)),
+                     ("mpc", lambda: _bench_mpc(rep, quick, qp_solver)),
+                     ("casadi", lambda: _bench_casadi(rep, quick, qp_solver) if casadi else None)):
+        echo(f"bench: {name} ...")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # backends' own warnings (e.g. OSQP's iteration limit)
+            fn()
+    rep.add("## Targets")
+    rows = []
+    for key, text, limit in TARGETS:
+        v = rep.figures.get(key)
+        if v is None:
+            rows.append([text, "not measured", "-"])
+            continue
+        met = v >= limit if key.startswith("casadi_speedup") else v <= limit
+        rows.append([text, f"{v:.2f}", "met" if met else "**not met**"])
+    for key in ("orbit", "navigation"):
+        r = rep.figures.get(f"casadi_cost_ratio_{key}")
+        if r is not None:
+            rows.append([f"closed-loop cost <= CasADi + IPOPT's ({key})", f"ratio {r:.4f}",
+                         "met" if r <= 1.0 + 1e-9 else "**not met**"])
+    rep.table(["target", "measured", "status"], rows)
+    return rep
