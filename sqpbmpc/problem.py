@@ -603,13 +603,21 @@ class SwitchedProblem:
         self._probed.add(n)
 
     # ------------------------------------------------------------ evaluation
+    # An arithmetic error raised by user code (OverflowError of Python floats, math.exp, ...)
+    # is a non-finite simulation like an inf, and reported the same way.
     def _rhs(self, i, x, th, env):
-        return self._behaviors[i].dynamics(x, th), float(self._running[i].fun(x, th, env))
+        try:
+            return self._behaviors[i].dynamics(x, th), float(self._running[i].fun(x, th, env))
+        except ArithmeticError as exc:
+            raise SimulationError(f"interval {i} ({self._behaviors[i].name}) raised {exc!r}", interval=i) from exc
 
     def _jac(self, i, x, th, env):
         b = self._behaviors[i]
         c = self._running[i]
-        return b.jac_x(x, th), b.jac_params(x, th), c.grad_x(x, th, env), c.grad_params(x, th, env)
+        try:
+            return b.jac_x(x, th), b.jac_params(x, th), c.grad_x(x, th, env), c.grad_params(x, th, env)
+        except ArithmeticError as exc:
+            raise SimulationError(f"interval {i} ({b.name}) raised {exc!r}", interval=i) from exc
 
     def evaluate(self, x0: np.ndarray, t0: float, z: np.ndarray, env: Any = None,
                  gradient: bool = False) -> Evaluation:

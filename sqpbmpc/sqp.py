@@ -119,6 +119,16 @@ class SQPOptions:
     bfgs_max_condition: float = 1e8
 
     def __post_init__(self):
+        numbers = ("tol", "max_time", "step_tol", "ftol", "armijo", "backtrack", "max_step", "qp_violation_tol",
+                   "active_tol", "bfgs_damping", "bfgs_max_condition") + (("qp_tol",) if self.qp_tol is not None else ())
+        for name in numbers:  # type first, so that the range checks below compare numbers
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or math.isnan(v):
+                raise InvalidArgumentError(f"SQPOptions.{name} must be a number, got {v!r}")
+        if not isinstance(self.qp_options, Mapping):
+            raise InvalidArgumentError(f"SQPOptions.qp_options must be a mapping, got {self.qp_options!r}")
+        if isinstance(self.qp_fallbacks, str) or not all(isinstance(f, str) for f in self.qp_fallbacks):
+            raise InvalidArgumentError(f"SQPOptions.qp_fallbacks must be a tuple of names, got {self.qp_fallbacks!r}")
         positive = ("tol", "max_time", "armijo", "max_step", "bfgs_max_condition")
         for name in positive:
             v = getattr(self, name)
@@ -338,7 +348,10 @@ def solve_sqp(
         raise InvalidArgumentError(f"min_first_interval must lie in [0, horizon = {H}], got {min_first_interval}")
     s_lo = min_first_interval if N else 0.0
     theta_flat = problem.validate_theta(theta0)
-    tau_arr = np.atleast_1d(np.asarray(tau0, dtype=float)) if N else np.zeros(0)
+    try:
+        tau_arr = np.atleast_1d(np.asarray(tau0, dtype=float)) if N else np.zeros(0)
+    except (TypeError, ValueError) as exc:
+        raise InvalidArgumentError(f"tau0 must be {N} finite switch times, got {tau0!r}") from exc
     if tau_arr.shape != (N,) or not np.all(np.isfinite(tau_arr)):
         raise InvalidArgumentError(f"tau0 must be {N} finite switch times, got {tau0!r}")
     lb, ub = problem.params_lower, problem.params_upper
@@ -348,8 +361,13 @@ def solve_sqp(
 
     if isinstance(hessian, SQPResult):
         hessian = hessian.hessian
+    if callback is not None and not callable(callback):
+        raise InvalidArgumentError(f"callback must be callable, got {type(callback).__name__}")
     if hessian is not None:
-        hessian = np.asarray(hessian, dtype=float)
+        try:
+            hessian = np.asarray(hessian, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise InvalidArgumentError(f"hessian must be a finite ({n}, {n}) matrix") from exc
         if hessian.shape != (n, n) or not np.all(np.isfinite(hessian)):
             raise InvalidArgumentError(f"hessian must be a finite ({n}, {n}) matrix")
     bfgs = DampedBFGS(_variable_scale(problem), eta=options.bfgs_damping,
@@ -417,10 +435,13 @@ def solve_sqp(
         if time.perf_counter() - t_start >= options.max_time:
             status = 3
             break
-        d = _qp_step(qp, bfgs.B, g, z, chain, qp_opts, cnt, project, viol_tol)
+        d = _qp_step(qp, bfgs.B, g, z, chain, qp_opts, cnt, project, viol_tol, t_start + options.max_time)
         accepted = None
         if d is not None and g @ d < 0.0:
             accepted = _line_search(evaluate, project, z, ev.fun, g, d, options, t_start)
+        if accepted is None and time.perf_counter() - t_start >= options.max_time:
+            status = 3  # a QP call or the line search ran out of time: no further attempt
+            break
         if accepted is None:
             # The QP step failed or gave no decrease: reset the curvature and try a
             # projected-gradient step, the safe first-order fallback.
@@ -463,11 +484,13 @@ def solve_sqp(
     return result(z, ev, status, nit, "; ".join(notes))
 
 
-def _qp_step(qp, B, g, z, chain, qp_opts, cnt, project, viol_tol):
+def _qp_step(qp, B, g, z, chain, qp_opts, cnt, project, viol_tol, deadline=math.inf):
     """A feasible step from the first backend of the chain that succeeds, or None.
 
     A backend point that violates the QP's constraints by more than ``viol_tol``
-    counts as a failure (its violation is still recorded).
+    counts as a failure (its violation is still recorded). A running backend is
+    never interrupted, but once ``deadline`` (a ``time.perf_counter()`` value)
+    has passed no further backend of the chain is tried.
     """
     for k, (name, backend) in enumerate(chain):
         step = qp.solve(B, g, z, name, backend, qp_opts[name])
@@ -480,6 +503,8 @@ def _qp_step(qp, B, g, z, chain, qp_opts, cnt, project, viol_tol):
                 cnt.fallbacks.append(name)
             return project(z + step.d, snap_active=True) - z
         cnt.qp_failures += 1
+        if time.perf_counter() >= deadline:
+            break
     return None
 
 
