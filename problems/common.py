@@ -40,6 +40,10 @@ class Scenario:
         applies (for logs and plots).
     params : dict
         The numbers the problem was built with (weights, radii, goal, ...).
+    env_filter : callable or None
+        ``env_filter(env) -> (env, note)``: the cleaning of raw sensor data
+        that :class:`~sqpbmpc.MPCController` applies before planning (its
+        ``env_filter`` argument); ``None`` when the data need none.
     """
 
     name: str
@@ -53,6 +57,7 @@ class Scenario:
     robot_radius: float = 0.0
     controls: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
     params: dict = field(default_factory=dict)
+    env_filter: Callable[[Any], tuple] | None = None
 
     def initial_tau(self, t0: float = 0.0) -> np.ndarray:
         """Switch times evenly spaced over the horizon starting at ``t0``."""

@@ -14,6 +14,14 @@ As in :mod:`problems.orbit`, the problem carries the Python objects (the
 reference, and the plain path) and a numba :class:`~sqpbmpc.CompiledModel`
 (:func:`navigation_model`) with the same formulas for the compiled kernels;
 its environment is the scan, an ``(m, 2)`` float array (``m`` may be 0).
+
+Raw scans from a real sensor may hold faulty points; :func:`clean_scan` is the
+policy that makes them usable (non-finite and duplicated points are dropped),
+and the scenario hands it to :class:`~sqpbmpc.MPCController` as its
+``env_filter``. The costs themselves do not filter (they run thousands of times
+per step): a scan with a NaN given to them directly makes the simulation
+non-finite, which the problem reports as a :class:`~sqpbmpc.SimulationError`,
+never as a NaN cost.
 """
 
 from __future__ import annotations
@@ -30,7 +38,7 @@ from sqpbmpc.compiled import use_compiled
 from .common import Scenario
 
 __all__ = ["Environment", "ENVIRONMENTS", "navigation_problem", "navigation_model", "NAVIGATION_DEFAULTS",
-           "range_scan"]
+           "range_scan", "clean_scan"]
 
 #: Defaults of ``spec/problems.md``, section 2.
 NAVIGATION_DEFAULTS = dict(
@@ -160,6 +168,75 @@ def range_scan(env: Environment, x, n_rays: int = 16, max_range: float = 3.0) ->
     return p + t_hit[hit, None] * dirs[hit]
 
 
+def clean_scan(scan) -> tuple[np.ndarray, str]:
+    r"""A raw scan made usable by the navigation costs, and a note of what was removed.
+
+    The policy, point by point (a point is a row ``(x, y)``):
+
+    - a point with a NaN coordinate is dropped: it carries no position;
+    - a point with an infinite coordinate is dropped: it is infinitely far
+      away, so it adds exactly :math:`e^{-\infty} = 0` to the cost, but its
+      gradient term would be :math:`0 \cdot \infty = \mathrm{NaN}`;
+    - a point equal to an earlier one is dropped (the first is kept): an
+      obstacle point reported twice is one point, and would otherwise be
+      repelled from twice as strongly.
+
+    ``None`` and an empty array are the empty scan (no obstacle in range).
+    A clean scan (finite, distinct points) comes back with the same values in
+    the same order, so it gives exactly the same costs.
+
+    Parameters
+    ----------
+    scan : array_like, shape (m, 2), or None
+        Sensed obstacle points.
+
+    Returns
+    -------
+    points : ndarray, shape (m', 2)
+        The usable points, C-contiguous float64, ``m' <= m``.
+    note : str
+        ``""`` if nothing was dropped, else what was dropped.
+
+    Raises
+    ------
+    InvalidArgumentError
+        If ``scan`` is not an array of numbers of shape ``(m, 2)``: a malformed
+        scan is rejected whole (the controller then holds its previous plan)
+        rather than guessed at.
+
+    Examples
+    --------
+    >>> pts, note = clean_scan([[1.0, 2.0], [np.nan, 0.0], [1.0, 2.0], [np.inf, 1.0]])
+    >>> pts
+    array([[1., 2.]])
+    >>> note
+    'dropped 2 non-finite and 1 duplicated of 4 scan points'
+    """
+    if scan is None:
+        return np.zeros((0, 2)), ""
+    try:
+        pts = np.array(scan, dtype=np.float64, order="C")
+    except (TypeError, ValueError) as exc:
+        raise InvalidArgumentError(f"the scan must be an (m, 2) array of numbers: {exc}") from exc
+    if pts.size == 0:
+        return np.zeros((0, 2)), ""
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise InvalidArgumentError(f"the scan must be an (m, 2) array of points, got shape {pts.shape}")
+    m = pts.shape[0]
+    finite = np.all(np.isfinite(pts), axis=1)
+    n_bad = m - int(finite.sum())
+    if n_bad:
+        pts = pts[finite]
+    _, first = np.unique(pts, axis=0, return_index=True)
+    n_dup = pts.shape[0] - first.size
+    if n_dup:
+        pts = pts[np.sort(first)]
+    if not (n_bad or n_dup):
+        return pts, ""
+    parts = ([f"{n_bad} non-finite"] if n_bad else []) + ([f"{n_dup} duplicated"] if n_dup else [])
+    return np.ascontiguousarray(pts), f"dropped {' and '.join(parts)} of {m} scan points"
+
+
 @functools.lru_cache(maxsize=None)
 def navigation_model(v_d=1.0, rho1=1.0, rho2=0.5, rho3=50.0, rho4=4.0) -> CompiledModel:
     r"""The compiled model of the arcs and the running cost (memoized by its numbers).
@@ -242,7 +319,8 @@ def navigation_problem(env: str | Environment = "forest", n_switches: int = 2, c
     -------
     Scenario
         The problem (its ``env`` argument is the scan, an ``(m, 2)`` array),
-        initial state and plan, the sensor model and the clearance function.
+        initial state and plan, the sensor model, the clearance function, and
+        :func:`clean_scan` as the ``env_filter`` for raw sensor data.
     """
     if isinstance(env, str):
         if env not in ENVIRONMENTS:
@@ -313,4 +391,5 @@ def navigation_problem(env: str | Environment = "forest", n_switches: int = 2, c
         robot_radius=float(p["robot_radius"]),
         controls=lambda x, theta: np.asarray(theta, dtype=float),
         params={**p, "env": env.name, "goal": tuple(env.goal)},
+        env_filter=clean_scan,
     )

@@ -4,18 +4,28 @@ Every control period the sensor is read at the current state, the controller
 plans, and the applied behavior :math:`\dot x = f_i(x, \theta_i)` is integrated
 over :math:`[t, t + dt]` by RK4 with ``substeps`` fine steps. The
 closed-loop cost is :math:`\int L_i(x, \theta_i, O(t))\,dt` along the true
-trajectory (same quadrature), and collisions are checked at every fine step.
+trajectory (same quadrature, with the sensor data the step planned with, that
+is after the controller's ``env_filter``), and collisions are checked at every
+fine step.
+
+Every step's status and faults (:data:`~sqpbmpc.mpc.STEP_STATUS`,
+:data:`~sqpbmpc.mpc.STEP_FAULTS`) are logged and counted. The controller
+always returns a feasible plan; if the *true plant* itself becomes non-finite
+under it, the run stops with a :class:`~sqpbmpc.SimulationError` (no
+controller can repair the plant it drives).
 """
 
 from __future__ import annotations
 
+import math
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
 
-from .exceptions import InvalidArgumentError
+from .exceptions import InvalidArgumentError, SimulationError
 from .mpc import MPCController
 
 __all__ = ["ClosedLoopLog", "simulate_closed_loop"]
@@ -30,7 +40,8 @@ class ClosedLoopLog:
     rows : list of dict
         One row per MPC step: ``t``, the state, the applied behavior and
         parameters, the planned switch times, the SQP's cost, iterations,
-        evaluations, solve time, status, KKT residual, QP violation and clearance.
+        evaluations, solve time, SQP status, step status and faults, KKT
+        residual, QP violation and clearance.
     t, x : ndarray
         The fine closed-loop trajectory.
     sample_step : ndarray of int
@@ -48,6 +59,10 @@ class ClosedLoopLog:
         Whether the ``stop`` test ended the run before its duration.
     max_constraint_violation : float
         Largest violation of ordering or bounds by any returned plan (0 when exact).
+    status_counts : dict
+        How many steps ended with each :attr:`MPCStep.status <sqpbmpc.MPCStep.status>`.
+    fault_counts : dict
+        How many steps reported each fault of :attr:`MPCStep.faults <sqpbmpc.MPCStep.faults>`.
     """
 
     rows: list = field(default_factory=list)
@@ -60,6 +75,8 @@ class ClosedLoopLog:
     min_clearance: float = np.inf
     stopped_early: bool = False
     max_constraint_violation: float = 0.0
+    status_counts: dict = field(default_factory=dict)
+    fault_counts: dict = field(default_factory=dict)
 
     def column(self, name: str) -> np.ndarray:
         """One column of the step log as an array."""
@@ -116,21 +133,35 @@ def simulate_closed_loop(controller: MPCController, x0, t0: float, duration: flo
         raise InvalidArgumentError("controller must be an MPCController")
     P = controller.problem
     x = P.validate_state(x0)
+    t0 = P._validate_t0(t0)
     dt = controller.dt
-    n_steps = int(round(duration / dt))
+    try:
+        duration = float(duration)
+        robot_radius = float(robot_radius)
+    except (TypeError, ValueError) as exc:
+        raise InvalidArgumentError(f"duration and robot_radius must be numbers: {exc}") from exc
+    n_steps = int(round(duration / dt)) if math.isfinite(duration) else 0
     if n_steps < 1:
         raise InvalidArgumentError(f"duration must cover at least one control period, got {duration}")
-    if not (isinstance(substeps, (int, np.integer)) and substeps >= 1):
+    if isinstance(substeps, bool) or not (isinstance(substeps, (int, np.integer)) and substeps >= 1):
         raise InvalidArgumentError(f"substeps must be a positive integer, got {substeps!r}")
+    for fun, name, optional in ((sense, "sense", False), (clearance, "clearance", True), (stop, "stop", True),
+                                (progress, "progress", True)):
+        if not (callable(fun) or (optional and fun is None)):
+            raise InvalidArgumentError(f"{name} must be callable, got {type(fun).__name__}")
     log = ClosedLoopLog()
+    statuses: Counter = Counter()
+    faults: Counter = Counter()
     ts, xs, owner = [t0], [x.copy()], [0]
     h = dt / substeps
     for k in range(n_steps):
         t = t0 + k * dt
-        env = sense(x)
         tic = time.perf_counter()
-        step = controller.step(x, t, env)
+        step = controller.step(x, t, sense(x))
         solve_time = time.perf_counter() - tic
+        env = step.env
+        statuses[step.status] += 1
+        faults.update(step.faults)
         beh = P.behaviors[step.behavior]
         cost_fn = P.running_costs[step.behavior].fun
         th = step.theta
@@ -140,10 +171,12 @@ def simulate_closed_loop(controller: MPCController, x0, t0: float, duration: flo
         clr = clearance(x) if clearance is not None else np.inf
         log.rows.append(dict(
             step=k, t=t, x=x.copy(), behavior=step.behavior, theta=th.copy(),
-            tau=step.plan_tau.copy(), plan_theta=[a.copy() for a in step.plan_theta], predicted_cost=res.fun if res is not None else np.nan,
+            tau=step.plan_tau.copy(), plan_theta=[a.copy() for a in step.plan_theta],
+            predicted_cost=res.fun if res is not None else np.nan,
             nit=res.nit if res is not None else 0, nfev=res.nfev if res is not None else 0,
             njev=res.njev if res is not None else 0, solve_time=solve_time,
             status=res.status if res is not None else -2, ok=step.ok,
+            step_status=step.status, faults=";".join(step.faults),
             kkt_residual=res.kkt_residual if res is not None else np.inf,
             qp_violation=res.max_qp_violation if res is not None else 0.0,
             qp_failures=res.qp_failures if res is not None else 0,
@@ -162,7 +195,12 @@ def simulate_closed_loop(controller: MPCController, x0, t0: float, duration: flo
             l3 = cost_fn(x + 0.5 * h * k2, th, env)
             l4 = cost_fn(x + h * k3, th, env)
             x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-            log.closed_loop_cost += (h / 6.0) * (l1 + 2 * l2 + 2 * l3 + l4)
+            dl = (h / 6.0) * (l1 + 2 * l2 + 2 * l3 + l4)
+            if not (np.all(np.isfinite(x)) and np.isfinite(dl)):
+                raise SimulationError(
+                    f"the true plant became non-finite under behavior {step.behavior} "
+                    f"({beh.name}) at t = {ts[-1] + h:.6g}", interval=step.behavior, time=ts[-1] + h)
+            log.closed_loop_cost += dl
             ts.append(ts[-1] + h)
             xs.append(x.copy())
             owner.append(k)
@@ -179,4 +217,6 @@ def simulate_closed_loop(controller: MPCController, x0, t0: float, duration: flo
     log.t = np.array(ts)
     log.x = np.array(xs)
     log.sample_step = np.array(owner)
+    log.status_counts = dict(statuses)
+    log.fault_counts = dict(faults)
     return log

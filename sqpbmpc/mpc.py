@@ -14,11 +14,50 @@ By default the first interval must last at least one control period,
 :math:`\tau_1 \ge t_0 + dt`: otherwise a plan could apply parameters that the
 optimization never saw (a zero-length first interval has no effect on the
 cost).
+
+What a step guarantees
+----------------------
+:meth:`MPCController.step` validates its inputs (a state or time that is not
+finite, or of the wrong shape, is an :class:`~sqpbmpc.InvalidArgumentError`)
+and otherwise *always returns a plan*: finite parameters within their bounds
+and ordered switch times in :math:`[t_0 + s_{\min}, t_0 + \Delta]`, checked
+exactly before it is returned. Faults on the way are recovered and reported in
+:attr:`MPCStep.status` (:data:`STEP_STATUS`) and :attr:`MPCStep.faults`
+(:data:`STEP_FAULTS`):
+
+1. The sensor data pass through ``env_filter`` if one is given (for the
+   navigation problem :func:`problems.navigation.clean_scan` drops non-finite
+   and duplicated points). A filter that rejects the data (raises a library
+   error) makes the step hold the previous plan.
+2. The SQP runs warm-started. QP failures (a backend that raises, reports no
+   solution, returns non-finite values or a point violating the constraints)
+   are recovered inside :func:`~sqpbmpc.solve_sqp` by the fallback backends and
+   the projected-gradient step; trial points whose simulation is not finite
+   are rejected steps of the line search.
+3. If the warm start cannot be simulated, or the SQP raises a library error,
+   the SQP is restarted once from the initial plan without the carried
+   Hessian (with what is left of the time budget).
+4. If that fails too, or a returned plan is not finite and feasible (a guard
+   that should never fire), the previous plan, shifted to the new horizon, is
+   held (``status = "held"``); before the first success that is the initial plan.
+
+The time budget ``max_time`` is checked by the SQP between iterations,
+between line-search trials and between QP calls. A running backend call is not
+interrupted: a compiled QP solver cannot be stopped safely from Python. A call
+that hangs past the budget therefore makes the step late; the step then
+reports ``"time-overrun"``, tries no further backend, and returns the best
+feasible plan found. A backend that never returns blocks the step; guard the
+process with an external watchdog if that must be survived.
+
+Exceptions raised by user code (behaviors, costs, the filter) other than
+library errors and arithmetic overflow (which the problem reports as a
+:class:`~sqpbmpc.SimulationError`) are programming errors and propagate.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -27,10 +66,35 @@ import numpy as np
 from .exceptions import InvalidArgumentError, SQPBMPCError
 from .hessian import DampedBFGS
 from .problem import SwitchedProblem
-from .qp import project_feasible, resolve_backend
+from .qp import DEFAULT_QP_SOLVER, project_feasible, resolve_backend
 from .sqp import SQPOptions, SQPResult, _variable_scale, solve_sqp
 
-__all__ = ["MPCController", "MPCStep"]
+__all__ = ["MPCController", "MPCStep", "STEP_STATUS", "STEP_FAULTS"]
+
+#: Values of :attr:`MPCStep.status` and their meaning.
+STEP_STATUS = {
+    "converged": "the SQP met a convergence test; its plan is applied",
+    "iteration-budget": "the SQP stopped on its iteration budget; its best feasible iterate is applied",
+    "time-budget": "the SQP stopped on its time budget; its best feasible iterate is applied",
+    "stalled": "the SQP found no descent step; its best feasible iterate is applied",
+    "stopped": "the SQP stopped for another reason (see the message); its best feasible iterate is applied",
+    "held": "no plan could be optimized; the previous plan, shifted to the new horizon, is applied",
+}
+
+#: Faults that :attr:`MPCStep.faults` reports, and what was done about them.
+STEP_FAULTS = {
+    "sensor": "the env_filter changed the sensor data (the message says how); the plan uses the cleaned data",
+    "sensor-rejected": "the env_filter rejected the sensor data; the previous plan is held",
+    "qp-failure": "QP solves failed and were recovered by a fallback backend or a projected-gradient step",
+    "time-overrun": "the step took longer than max_time (a backend call is not interrupted)",
+    "warm-start-failed": "the warm-started SQP could not simulate its start or raised; it was restarted cold",
+    "simulation": "no plan could be simulated (non-finite state or cost); the previous plan is held",
+    "sqp-error": "the SQP raised a library error (message given); the previous plan is held",
+    "invalid-plan": "the SQP returned a non-finite or infeasible plan; it was discarded and the previous one held",
+}
+
+_SQP_STATUS = {0: "converged", 1: "converged", 7: "converged", 2: "iteration-budget", 3: "time-budget",
+               5: "stalled"}
 
 
 @dataclass(frozen=True)
@@ -40,20 +104,29 @@ class MPCStep:
     Attributes
     ----------
     theta : ndarray
-        Parameters of the behavior to apply now.
+        Parameters of the behavior to apply now (finite, within the bounds).
     behavior : int
         Index (in ``problem.behaviors``) of the interval whose behavior to apply now.
     plan_theta : list of ndarray
         The whole planned string of parameters.
     plan_tau : ndarray
-        The planned absolute switch times.
+        The planned absolute switch times (ordered, in the horizon).
     result : SQPResult or None
-        The SQP's result (``None`` if the SQP raised).
+        The result of the SQP whose plan is applied (``None`` if the plan is held).
     ok : bool
         Whether the plan came from the SQP (``False``: the previous plan,
-        shifted, was returned instead).
+        shifted, was held instead).
     message : str
         What happened.
+    status : str
+        One of :data:`STEP_STATUS`.
+    faults : tuple of str
+        The faults detected and handled in this step, keys of :data:`STEP_FAULTS`.
+    time : float
+        Wall time of the step (s).
+    env : object
+        The sensor data the plan was computed with (after ``env_filter``; the
+        last accepted data when the filter rejected the new ones).
     """
 
     theta: np.ndarray
@@ -63,6 +136,10 @@ class MPCStep:
     result: SQPResult | None
     ok: bool
     message: str
+    status: str = "converged"
+    faults: tuple = ()
+    time: float = 0.0
+    env: Any = None
 
 
 class MPCController:
@@ -74,12 +151,13 @@ class MPCController:
         The problem solved at every step (immutable; the loop state lives here).
     dt : float
         Control period.
-    qp_solver : str or callable, default "osqp"
+    qp_solver : str or callable, default :data:`~sqpbmpc.qp.DEFAULT_QP_SOLVER` ("daqp")
         QP backend (see :func:`~sqpbmpc.solve_sqp`).
     options : SQPOptions, optional
         SQP settings for every step (default :meth:`SQPOptions.for_mpc`).
     theta0 : sequence of N + 1 array_like, optional
-        Parameters for the first step (default: the middle of finite bounds, else 0).
+        Parameters for the first step (default: the middle of finite bounds, else 0),
+        clipped into the bounds.
     min_first_interval : float or None, optional
         Lower bound on :math:`\\tau_1 - t_0`; ``None`` means ``dt``; ``0`` switches it off.
     max_iter : int, optional
@@ -88,19 +166,30 @@ class MPCController:
         Per-step wall-time budget in seconds (overrides ``options.max_time``).
     warm_hessian : bool, default True
         Carry the BFGS matrix from step to step.
+    env_filter : callable, optional
+        ``env_filter(env) -> (env, note)`` applied to the sensor data of every
+        step before planning: it returns the data to plan with and a note
+        (``""`` when it changed nothing; otherwise the step reports the fault
+        ``"sensor"`` with the note). Raising an :class:`~sqpbmpc.SQPBMPCError`
+        rejects the data (the step holds the previous plan). For the navigation
+        problem: :func:`problems.navigation.clean_scan`.
+
+    Raises
+    ------
+    InvalidArgumentError
+        For an invalid argument; :class:`~sqpbmpc.UnknownSolverError` for a
+        backend name that is not installed.
     """
 
-    def __init__(self, problem: SwitchedProblem, dt: float, qp_solver: str | Callable = "osqp",
+    def __init__(self, problem: SwitchedProblem, dt: float, qp_solver: str | Callable = DEFAULT_QP_SOLVER,
                  options: SQPOptions | None = None, theta0: Sequence | None = None,
                  min_first_interval: float | None = None, max_iter: int | None = None,
-                 max_time: float | None = None, warm_hessian: bool = True):
+                 max_time: float | None = None, warm_hessian: bool = True,
+                 env_filter: Callable[[Any], tuple[Any, str]] | None = None):
         if not isinstance(problem, SwitchedProblem):
             raise InvalidArgumentError(f"problem must be a SwitchedProblem, not {type(problem).__name__}")
-        try:
-            dt = float(dt)
-        except (TypeError, ValueError) as exc:
-            raise InvalidArgumentError(f"dt must be a number, got {dt!r}") from exc
-        if not (0.0 < dt <= problem.horizon) or not math.isfinite(dt):
+        dt = _number(dt, "dt")
+        if not (0.0 < dt <= problem.horizon):
             raise InvalidArgumentError(f"dt must lie in (0, horizon = {problem.horizon}], got {dt}")
         resolve_backend(qp_solver)
         options = SQPOptions.for_mpc() if options is None else options
@@ -115,15 +204,18 @@ class MPCController:
         self.problem = problem
         self.dt = dt
         self.qp_solver = qp_solver
-        first = dt if min_first_interval is None else float(min_first_interval)
+        first = dt if min_first_interval is None else _number(min_first_interval, "min_first_interval")
         if not (0.0 <= first <= problem.horizon):
             raise InvalidArgumentError(f"min_first_interval must lie in [0, horizon], got {first}")
         self.min_first_interval = first if problem.n_switches else 0.0
+        if env_filter is not None and not callable(env_filter):
+            raise InvalidArgumentError(f"env_filter must be callable, got {type(env_filter).__name__}")
+        self.env_filter = env_filter
         lb, ub = problem.params_lower, problem.params_upper
         mid = np.where(np.isfinite(lb) & np.isfinite(ub), 0.5 * (lb + ub),
                        np.clip(0.0, lb, ub))
-        self._theta_init = (problem.layout.unpack_theta(mid) if theta0 is None
-                            else problem.layout.unpack_theta(problem.validate_theta(theta0)))
+        start = mid if theta0 is None else np.clip(problem.validate_theta(theta0), lb, ub)
+        self._theta_init = problem.layout.unpack_theta(start)
         self.warm_hessian = bool(warm_hessian)
         self.reset()
 
@@ -132,6 +224,7 @@ class MPCController:
         self._theta: list | None = None
         self._tau: np.ndarray | None = None
         self._hessian: np.ndarray | None = None
+        self._env: Any = None
         self.steps = 0
         self.failures = 0
 
@@ -198,6 +291,33 @@ class MPCController:
         B[np.ix_(keep, keep)] = self._hessian[np.ix_(old[keep], old[keep])]
         return B
 
+    def plan_is_valid(self, t: float, theta, tau) -> bool:
+        """Whether a plan at ``t`` is finite and exactly feasible (bounds, order, horizon, first interval).
+
+        No tolerance: the SQP and the shift produce plans that satisfy every
+        constraint to the last bit.
+        """
+        P = self.problem
+        lay = P.layout
+        try:
+            if len(theta) != lay.n_intervals:
+                return False
+            th = [np.asarray(a, dtype=float) for a in theta]
+            if any(a.shape != (p,) for a, p in zip(th, lay.n_params)):
+                return False
+            flat = np.concatenate(th) if th else np.zeros(0)
+            tau = np.asarray(tau, dtype=float)
+        except (TypeError, ValueError):
+            return False
+        if tau.shape != (lay.n_switches,) or not (np.all(np.isfinite(flat)) and np.all(np.isfinite(tau))):
+            return False
+        if not (np.all(flat >= P.params_lower) and np.all(flat <= P.params_upper)):
+            return False
+        if tau.size:
+            return bool(tau[0] >= t + self.min_first_interval and tau[-1] <= t + P.horizon
+                        and np.all(np.diff(tau) >= 0.0))
+        return True
+
     # ------------------------------------------------------------------ step
     def step(self, x, t: float, env: Any = None) -> MPCStep:
         """Plan from state ``x`` at time ``t`` with sensor data ``env``.
@@ -205,45 +325,120 @@ class MPCController:
         Returns
         -------
         MPCStep
-            The behavior to apply now and its parameters; always finite and,
-            with the plan, feasible. If the SQP fails the previous plan, shifted,
-            is returned with ``ok = False`` and a message saying why.
+            The behavior to apply now and its parameters, always finite and,
+            with the whole plan, exactly feasible; ``status`` and ``faults``
+            say what happened (see the module documentation). If no plan could
+            be optimized the previous plan, shifted, is held with ``ok = False``.
 
         Raises
         ------
         InvalidArgumentError
             For a state or time that is not finite or of the wrong shape.
         """
+        tic = time.perf_counter()
         P = self.problem
         t = P._validate_t0(t)
         x = P.validate_state(x)
+        faults: list[str] = []
+        notes: list[str] = []
         theta_ws, tau_ws, B = self.shifted_plan(t)
+        if B is not None and (B.shape != (P.layout.size,) * 2 or not np.all(np.isfinite(B))):
+            B = None
         result: SQPResult | None = None
-        try:
-            result = solve_sqp(P, x, t, theta_ws, tau_ws, env, self.qp_solver, self.options, hessian=B,
-                               min_first_interval=self.min_first_interval)
-            if result.status == 6 and self._theta is not None:
-                # The warm start cannot be simulated: retry from the initial plan.
-                theta_c, tau_c = self.initial_plan(t)
-                result = solve_sqp(P, x, t, theta_c, tau_c, env, self.qp_solver, self.options,
-                                   min_first_interval=self.min_first_interval)
-            msg = result.message
-        except SQPBMPCError as exc:
-            msg = f"SQP raised {type(exc).__name__}: {exc}"
+        env_ok = True
+        if self.env_filter is not None:
+            try:
+                env, note = self.env_filter(env)
+            except SQPBMPCError as exc:
+                env_ok = False
+                env = self._env
+                faults.append("sensor-rejected")
+                notes.append(f"sensor data rejected: {exc}")
+            else:
+                if note:
+                    faults.append("sensor")
+                    notes.append(str(note))
+        if env_ok:
+            result = self._solve(x, t, env, theta_ws, tau_ws, B, tic, faults, notes)
+        if result is not None and not self.plan_is_valid(t, result.theta, result.tau):
+            faults.append("invalid-plan")
+            notes.append(f"the SQP returned an invalid plan (status {result.status}); discarded")
+            result = None
         self.steps += 1
-        ok = result is not None and result.status != 6
-        if ok:
+        if result is not None:
             theta, tau = result.theta, result.tau
+            status = _SQP_STATUS.get(result.status, "stopped")
             if self.warm_hessian:
                 self._hessian = result.hessian
+            if result.qp_failures:
+                faults.append("qp-failure")
+            notes.insert(0, result.message)
+            self._env = env
         else:
             self.failures += 1
             theta, tau = theta_ws, tau_ws
-            msg = f"kept the previous plan, shifted ({msg})"
+            status = "held"
+            self._hessian = B
+            notes.insert(0, "kept the previous plan, shifted")
         self._theta = [np.asarray(th, dtype=float).copy() for th in theta]
         self._tau = np.asarray(tau, dtype=float).copy()
+        elapsed = time.perf_counter() - tic
+        if elapsed > self.options.max_time:
+            faults.append("time-overrun")
+            notes.append(f"the step took {elapsed:.3g} s, over max_time = {self.options.max_time:g} s")
         # The interval that holds t (0 unless the first one has zero length).
         active = int(np.searchsorted(self._tau, t, side="right"))
         return MPCStep(theta=self._theta[active].copy(), behavior=active,
                        plan_theta=[th.copy() for th in self._theta], plan_tau=self._tau.copy(),
-                       result=result, ok=ok, message=msg)
+                       result=result, ok=result is not None, message="; ".join(n for n in notes if n),
+                       status=status, faults=tuple(dict.fromkeys(faults)), time=elapsed, env=env)
+
+    def _solve(self, x, t, env, theta_ws, tau_ws, B, tic, faults, notes) -> SQPResult | None:
+        """The warm-started SQP, then once more from the initial plan if it failed; ``None`` if both did."""
+        P = self.problem
+        opts = self.options
+        result: SQPResult | None = None
+        try:
+            result = solve_sqp(P, x, t, theta_ws, tau_ws, env, self.qp_solver, opts, hessian=B,
+                               min_first_interval=self.min_first_interval)
+        except SQPBMPCError as exc:
+            notes.append(f"the SQP raised {type(exc).__name__}: {exc}")
+            kind = "sqp-error"
+        else:
+            if result.status != 6:
+                return result
+            notes.append(result.message)
+            kind = "simulation"
+        warm = self._theta is not None or B is not None
+        if not warm:
+            faults.append(kind)
+            return None
+        faults.append("warm-start-failed")
+        theta_c, tau_c = self.initial_plan(t)
+        if math.isfinite(opts.max_time):
+            opts = opts.replace(max_time=max(opts.max_time - (time.perf_counter() - tic), 1e-9))
+        try:
+            result = solve_sqp(P, x, t, theta_c, tau_c, env, self.qp_solver, opts,
+                               min_first_interval=self.min_first_interval)
+        except SQPBMPCError as exc:
+            notes.append(f"the cold restart raised {type(exc).__name__}: {exc}")
+            faults.append("sqp-error")
+            return None
+        if result.status == 6:
+            notes.append(f"the cold restart failed too: {result.message}")
+            faults.append("simulation")
+            return None
+        return result
+
+
+def _number(value, name: str) -> float:
+    """A finite float, or an :class:`InvalidArgumentError` naming the argument."""
+    if isinstance(value, bool):
+        raise InvalidArgumentError(f"{name} must be a number, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise InvalidArgumentError(f"{name} must be a number, got {value!r}") from exc
+    if not math.isfinite(v):
+        raise InvalidArgumentError(f"{name} must be finite, got {v}")
+    return v
