@@ -86,12 +86,15 @@ def prepare_output_dir(path, force: bool = False, marker: str = "summary.json") 
     ------
     InvalidArgumentError
         If the folder already holds ``marker`` and ``force`` is false, or the
-        path exists and is not a folder.
+        path exists and is not a folder, or it cannot be created.
     """
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise InvalidArgumentError(f"output path {p} exists and is not a folder")
     if (p / marker).exists() and not force:
         raise InvalidArgumentError(f"{p / marker} exists; pass --force to overwrite earlier results")
-    p.mkdir(parents=True, exist_ok=True)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InvalidArgumentError(f"cannot create the output folder {p}: {exc}") from exc
     return p
