@@ -7,7 +7,42 @@ from typing import Any, Callable
 
 import numpy as np
 
-from sqpbmpc import SwitchedProblem
+from sqpbmpc import InvalidArgumentError, SwitchedProblem
+
+
+def settings(kind: str, defaults: dict, overrides: dict) -> dict:
+    """The defaults updated by the overrides, after checking every override against its default.
+
+    A setting whose default is a number must be a finite real number (an
+    integer where the default is one), one whose default is a tuple an array of
+    finite numbers of the same length; anything else must have the default's
+    type. Ranges are checked where the values are used (the problem, the
+    controller).
+
+    Raises
+    ------
+    InvalidArgumentError
+        For an unknown setting or a value of the wrong kind.
+    """
+    unknown = set(overrides) - set(defaults)
+    if unknown:
+        raise InvalidArgumentError(f"unknown {kind} setting(s): {sorted(unknown)}")
+    for key, value in overrides.items():
+        d = defaults[key]
+        if isinstance(d, bool) or not isinstance(d, (int, float, tuple)):
+            ok = isinstance(value, type(d))
+        elif isinstance(d, tuple):
+            try:
+                arr = np.asarray(value, dtype=float)
+            except (TypeError, ValueError):
+                arr = None
+            ok = arr is not None and arr.shape == (len(d),) and bool(np.all(np.isfinite(arr)))
+        else:
+            kinds = (int, np.integer) if isinstance(d, int) else (int, float, np.integer, np.floating)
+            ok = isinstance(value, kinds) and not isinstance(value, bool) and bool(np.isfinite(value))
+        if not ok:
+            raise InvalidArgumentError(f"{kind} setting {key} = {value!r} is invalid; the default is {d!r}")
+    return {**defaults, **overrides}
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ from sqpbmpc import CompiledModel, InvalidArgumentError, RunningCost, SwitchedPr
 from sqpbmpc.behaviors import constant_velocity_arc
 from sqpbmpc.compiled import use_compiled
 
-from .common import Scenario
+from .common import Scenario, settings
 
 __all__ = ["Environment", "ENVIRONMENTS", "navigation_problem", "navigation_model", "NAVIGATION_DEFAULTS",
            "range_scan", "clean_scan"]
@@ -333,7 +333,7 @@ def navigation_problem(env: str | Environment = "forest", n_switches: int = 2, c
         raise InvalidArgumentError(f"unknown navigation setting(s): {sorted(unknown)}")
     if isinstance(n_switches, bool) or not isinstance(n_switches, (int, np.integer)) or n_switches < 0:
         raise InvalidArgumentError(f"n_switches must be a non-negative integer, got {n_switches!r}")
-    p = {**NAVIGATION_DEFAULTS, **overrides}
+    p = settings("navigation", NAVIGATION_DEFAULTS, overrides)
     v_d = float(p["v_d"])
     rho1, rho2, rho3, rho4, rho5 = (float(p[f"rho{k}"]) for k in range(1, 6))
     goal = np.asarray(env.goal, dtype=float)

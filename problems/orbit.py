@@ -29,7 +29,7 @@ from sqpbmpc import CompiledModel, RunningCost, SwitchedProblem, TerminalCost
 from sqpbmpc.behaviors import orbit_field, unicycle_behavior, vector_field_law
 from sqpbmpc.compiled import use_compiled
 
-from .common import Scenario
+from .common import Scenario, settings
 
 __all__ = ["orbit_problem", "orbit_model", "ORBIT_DEFAULTS"]
 
@@ -173,7 +173,7 @@ def orbit_problem(n_switches: int = 2, compiled: bool | None = None, **overrides
         from sqpbmpc import InvalidArgumentError
 
         raise InvalidArgumentError(f"n_switches must be a non-negative integer, got {n_switches!r}")
-    p = {**ORBIT_DEFAULTS, **overrides}
+    p = settings("orbit", ORBIT_DEFAULTS, overrides)
     c = np.asarray(p["center"], dtype=float)
     r_d, v_d = float(p["r_d"]), float(p["v_d"])
     rho1, rho2, rho3, rho_r = (float(p[k]) for k in ("rho1", "rho2", "rho3", "rho_r"))

@@ -125,8 +125,8 @@ class MPCStep:
     time : float
         Wall time of the step (s).
     env : object
-        The sensor data the plan was computed with (after ``env_filter``; the
-        last accepted data when the filter rejected the new ones).
+        The sensor data the applied plan was computed with (after
+        ``env_filter``; for a held plan, the data of the last optimized plan).
     """
 
     theta: np.ndarray
@@ -379,6 +379,7 @@ class MPCController:
             theta, tau = theta_ws, tau_ws
             status = "held"
             self._hessian = B
+            env = self._env  # the data the held plan was optimized with
             notes.insert(0, "kept the previous plan, shifted")
         self._theta = [np.asarray(th, dtype=float).copy() for th in theta]
         self._tau = np.asarray(tau, dtype=float).copy()
