@@ -10,6 +10,16 @@ adjoint gradients, a damped BFGS Hessian and QP subproblems solved through
 from .adjoint import Gradient
 from .compiled import CompiledModel
 from .closedloop import ClosedLoopLog, simulate_closed_loop
+from .constraints import (
+    LinearConstraint,
+    PathConstraint,
+    TerminalConstraint,
+    dwell_time,
+    linear_constraint,
+    pinned,
+    rate_limit,
+    shared,
+)
 from .derivatives import DerivativeCheck, check_derivatives
 from .exceptions import (
     InvalidArgumentError,
@@ -52,6 +62,14 @@ __all__ = [
     "available_qp_solvers",
     "project_feasible",
     "tolerance_options",
+    "LinearConstraint",
+    "TerminalConstraint",
+    "PathConstraint",
+    "dwell_time",
+    "pinned",
+    "shared",
+    "rate_limit",
+    "linear_constraint",
     "check_derivatives",
     "DerivativeCheck",
     "SQPBMPCError",

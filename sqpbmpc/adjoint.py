@@ -44,8 +44,13 @@ from .simulate import RK4_B, RK4_C
 __all__ = ["Gradient", "rk4_adjoint"]
 
 
-def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end):
+def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight, node_src):
     """Sweep backwards through the stored RK4 steps.
+
+    The same sweep differentiates the cost and, with ``cost_weight = 0`` and
+    costate sources at the nodes, any function of the grid states (a terminal
+    constraint: ``lam_end`` its gradient; a path constraint: ``node_src`` the
+    gradients of its node terms), which :mod:`sqpbmpc.constraints` uses.
 
     Parameters
     ----------
@@ -58,6 +63,11 @@ def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end):
         ``jac(i, x, theta_i, env) -> (df/dx (n, n), df/dtheta (n, p_i), dL/dx (n,), dL/dtheta (p_i,))``.
     lam_end : ndarray, shape (n,)
         :math:`\\lambda(t_0 + \\Delta) = \\nabla \\Psi`.
+    cost_weight : float
+        Weight of the running cost (1 for the cost's gradient, 0 for a constraint's).
+    node_src : ndarray, shape (M K + 1, n) or (0, n)
+        Derivatives of node terms with respect to the node states, added to the
+        costate at each node (an empty array for none).
 
     Returns
     -------
@@ -73,6 +83,10 @@ def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end):
     n = stages.shape[2]
     lam = np.empty((S + 1, n))
     lam[S] = lam_end
+    src = node_src.shape[0] > 0
+    if src:
+        for m in range(n):
+            lam[S, m] += node_src[S, m]
     gth = np.zeros(th.shape[0])
     gdur = np.zeros(M)
     bk = np.empty((4, n))
@@ -95,12 +109,12 @@ def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end):
                 for m in range(n):
                     bk[j, m] = (RK4_B[j] * dt) * a[m]
                     akj += a[m] * kf[s, j, m]
-                gdt += RK4_B[j] * (akj + kl[s, j])
+                gdt += RK4_B[j] * (akj + cost_weight * kl[s, j])
             for m in range(n):
                 anew[m] = a[m]
             for j in range(3, -1, -1):
                 fx, fp, lx, lp = jac(i, stages[s, j], thi, env)
-                wl = RK4_B[j] * dt
+                wl = RK4_B[j] * dt * cost_weight
                 # bX = fx^T bk_j + wl lx;  a_new += bX;  bk_{j-1} += c_j dt bX;  gdt += c_j k_{j-1} . bX
                 kbx = 0.0
                 for m in range(n):
@@ -118,6 +132,9 @@ def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end):
                     for r in range(n):
                         g += fp[r, m] * bk[j, r]
                     gth[lo + m] += g + wl * lp[m]
+            if src:
+                for m in range(n):
+                    anew[m] += node_src[s, m]
             gsum += gdt
         gdur[i] = gsum / K
     return lam, gth, gdur

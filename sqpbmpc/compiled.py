@@ -227,10 +227,13 @@ class CompiledModel:
         fwd, _ = _kernels()
         return fwd(_c_float(x0), _c_float(dur), int(K), _c_float(th), off, env, self._rhs)
 
-    def adjoint(self, stages, kf, kl, dur, K, th, off, env, lam_end):
+    def adjoint(self, stages, kf, kl, dur, K, th, off, env, lam_end, cost_weight=1.0, node_src=None):
         """:func:`~sqpbmpc.adjoint.rk4_adjoint`, compiled, with this model's ``jac``."""
         _, adj = _kernels()
-        return adj(stages, kf, kl, _c_float(dur), int(K), _c_float(th), off, env, self._jac, _c_float(lam_end))
+        if node_src is None:
+            node_src = np.zeros((0, stages.shape[2]))
+        return adj(stages, kf, kl, _c_float(dur), int(K), _c_float(th), off, env, self._jac, _c_float(lam_end),
+                   float(cost_weight), _c_float(node_src))
 
 
 def _probe_theta(lb: np.ndarray, ub: np.ndarray) -> np.ndarray:

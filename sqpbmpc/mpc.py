@@ -66,7 +66,7 @@ import numpy as np
 from .exceptions import InvalidArgumentError, SQPBMPCError
 from .hessian import DampedBFGS
 from .problem import SwitchedProblem
-from .qp import DEFAULT_QP_SOLVER, project_feasible, resolve_backend
+from .qp import DEFAULT_QP_SOLVER, resolve_backend
 from .sqp import SQPOptions, SQPResult, _variable_scale, solve_sqp
 
 __all__ = ["MPCController", "MPCStep", "STEP_STATUS", "STEP_FAULTS"]
@@ -208,6 +208,7 @@ class MPCController:
         if not (0.0 <= first <= problem.horizon):
             raise InvalidArgumentError(f"min_first_interval must lie in [0, horizon], got {first}")
         self.min_first_interval = first if problem.n_switches else 0.0
+        self._feasible = problem.feasible_set(self.min_first_interval)  # fails early if dwell times cannot fit
         if env_filter is not None and not callable(env_filter):
             raise InvalidArgumentError(f"env_filter must be callable, got {type(env_filter).__name__}")
         self.env_filter = env_filter
@@ -263,8 +264,7 @@ class MPCController:
             src = self._theta[j] if j <= N else self._theta[N]
             theta.append(src.copy() if src.shape == self._theta_init[i].shape else self._theta_init[i].copy())
         tau = np.concatenate((self._tau[k:], np.full(k, t + H)))
-        z = project_feasible(np.concatenate((lay.pack_theta(theta), tau - t)), P.params_lower, P.params_upper,
-                             lay.n_theta, self.min_first_interval, H)
+        z = self._feasible.project(np.concatenate((lay.pack_theta(theta), tau - t)))
         B = None
         if self._hessian is not None and self.warm_hessian:
             B = self._shift_hessian(k)
@@ -313,9 +313,24 @@ class MPCController:
             return False
         if not (np.all(flat >= P.params_lower) and np.all(flat <= P.params_upper)):
             return False
-        if tau.size:
-            return bool(tau[0] >= t + self.min_first_interval and tau[-1] <= t + P.horizon
-                        and np.all(np.diff(tau) >= 0.0))
+        if tau.size and not (tau[0] >= t + self.min_first_interval and tau[-1] <= t + P.horizon
+                             and np.all(np.diff(tau) >= 0.0)):
+            return False
+        # Dwell times, shared parameters and general rows hold exactly in the relative
+        # coordinates z = (theta, tau - t) the SQP works in; absolute times are one
+        # rounding of t + s away, so those are checked to a few ulps of |t| + horizon.
+        cons = P.constraints
+        ulps = 8.0 * np.finfo(float).eps * (abs(t) + P.horizon)
+        if tau.size and np.any(cons.min_lengths > 0):
+            edges = np.concatenate(([t], tau, [t + P.horizon]))
+            if np.any(np.diff(edges) < cons.min_lengths - ulps):
+                return False
+        if any(np.any(flat[g] != flat[g[0]]) for g in cons.groups):
+            return False
+        if cons.n_rows:
+            viol = cons.row_violation(np.concatenate((flat, tau - t)))
+            if viol > ulps * (1.0 + float(np.max(np.abs(cons.A), initial=0.0))):
+                return False
         return True
 
     # ------------------------------------------------------------------ step

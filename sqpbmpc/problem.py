@@ -24,6 +24,7 @@ import numpy as np
 
 from .adjoint import Gradient, rk4_adjoint
 from .compiled import CompiledModel, check_model
+from .constraints import ConstraintSet, PathConstraint, TerminalConstraint, compile_constraints
 from .derivatives import fd_gradient, fd_jacobian
 from .exceptions import InvalidArgumentError, ProblemDefinitionError, SimulationError
 from .layout import Layout, _as_float_vector
@@ -268,6 +269,8 @@ class Evaluation:
     time_forward: float = 0.0
     time_backward: float = 0.0
     _sweep: Any = field(default=None, repr=False, compare=False)
+    _backward: Any = field(default=None, repr=False, compare=False)
+    _thetas: Any = field(default=None, repr=False, compare=False)
 
     def with_gradient(self) -> "Evaluation":
         """This evaluation with its gradient, from the stored forward sweep (no new simulation).
@@ -317,12 +320,17 @@ class SwitchedProblem:
         :meth:`CompiledModel.env_array`), and the plain path otherwise; both
         give the same numbers. The model is checked against ``behaviors`` and
         ``running_cost`` once per state dimension.
+    constraints : sequence, optional
+        Hard constraints (:mod:`sqpbmpc.constraints`): dwell times, pinned or
+        shared parameters, rate limits, general linear rows on
+        ``z = (theta, tau - t0)``, terminal and path constraints.
 
     Raises
     ------
     ProblemDefinitionError
         If any argument is inconsistent (wrong counts, ``horizon <= 0``,
-        ``steps_per_interval < 1``, a lower bound above an upper bound, ...).
+        ``steps_per_interval < 1``, a lower bound above an upper bound, ...),
+        or if the linear constraints cannot be met by any plan.
     """
 
     def __init__(
@@ -337,6 +345,7 @@ class SwitchedProblem:
         steps_per_interval: int = 25,
         name: str | None = None,
         compiled: CompiledModel | None = None,
+        constraints=(),
     ):
         if isinstance(behaviors, Behavior):
             behaviors = [behaviors]
@@ -409,6 +418,13 @@ class SwitchedProblem:
         if compiled is not None and not isinstance(compiled, CompiledModel):
             raise ProblemDefinitionError(f"compiled must be a CompiledModel or None, got {type(compiled).__name__}")
         self._compiled = compiled
+        try:
+            constraints = tuple(constraints)
+        except TypeError as exc:
+            raise ProblemDefinitionError("constraints must be a sequence of constraint objects") from exc
+        self._cons = compile_constraints(constraints, self._layout, self._lb, self._ub, self._horizon)
+        self._lb, self._ub = self._cons.lower, self._cons.upper
+        self._constraint_list = constraints
         self._off = self._layout.offsets
         self._probed: set[int] = set()
         self._lb.setflags(write=False)
@@ -512,6 +528,84 @@ class SwitchedProblem:
     def name(self) -> str:
         """The problem's label."""
         return self._name
+
+    @property
+    def constraints(self) -> ConstraintSet:
+        """The problem's constraints, sorted by how they are enforced."""
+        return self._cons
+
+    @property
+    def constraint_list(self) -> tuple:
+        """The constraint objects as declared."""
+        return self._constraint_list
+
+    def feasible_set(self, min_first_interval: float = 0.0):
+        """The simple constraints (bounds, groups, ordering, dwell times) as a :class:`~sqpbmpc.qp.FeasibleSet`.
+
+        Raises
+        ------
+        ProblemDefinitionError
+            If the dwell times and ``min_first_interval`` do not fit in the horizon.
+        """
+        from .qp import FeasibleSet
+
+        return FeasibleSet(self._lb, self._ub, self.n_switches, min_first_interval, self._horizon,
+                           self._cons.groups, self._cons.min_lengths)
+
+    def nonlinear_constraints(self, ev: "Evaluation", env: Any = None,
+                              jacobian: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+        r"""Values (and Jacobian over ``z``) of the nonlinear constraints at an evaluated plan.
+
+        Terminal constraints contribute their components :math:`g_j(x(t_0 + \Delta))`;
+        each path constraint one value, the KS aggregate of its node values
+        (see :mod:`sqpbmpc.constraints`). Jacobian rows come from adjoint sweeps
+        of the evaluation's own simulation: the costate starts from
+        :math:`\nabla g_j` (terminal) or collects the KS-weighted node gradients
+        (path), with the running cost switched off.
+
+        Returns
+        -------
+        h : ndarray, shape (m,)
+            Constraint values; the plan satisfies them when ``h <= 0``.
+        jac : ndarray, shape (m, dim z) or None
+            :math:`\partial h / \partial z`, if requested.
+        """
+        traj = ev.trajectory
+        lay = self._layout
+        vals, rows = [], []
+        n = traj.x.shape[1]
+        for c in self._cons.nonlinear:
+            if isinstance(c, TerminalConstraint):
+                g = c.values(traj.x[-1], env)
+                vals.extend(g)
+                if jacobian:
+                    G = c.jacobian(traj.x[-1], env).reshape(g.size, n)
+                    for gj in G:
+                        _, gth, gdur = ev._backward(gj, 0.0)
+                        rows.append(np.concatenate((gth, gdur[:-1] - gdur[1:])))
+                continue
+            nodes = range(1, traj.x.shape[0])
+            thetas = ev._thetas
+            cv = np.array([c.values(traj.x[k], thetas[traj.interval[k]], env) for k in nodes])
+            cmax = float(cv.max())
+            w = np.exp(c.rho * (cv - cmax))
+            total = w.sum()
+            vals.append(cmax + np.log(total) / c.rho)
+            if jacobian:
+                w /= total
+                src = np.zeros((traj.x.shape[0], n))
+                gth_direct = np.zeros(lay.n_theta)
+                for k, wk in zip(nodes, w):
+                    i = traj.interval[k]
+                    src[k] = wk @ c.jac_x(traj.x[k], thetas[i], env)
+                    if lay.n_params[i]:
+                        gth_direct[self._off[i]:self._off[i + 1]] += wk @ c.jac_params(traj.x[k], thetas[i], env)
+                _, gth, gdur = ev._backward(np.zeros(n), 0.0, src)
+                rows.append(np.concatenate((gth + gth_direct, gdur[:-1] - gdur[1:])))
+        h = np.array(vals, dtype=float)
+        if not np.all(np.isfinite(h)):
+            raise SimulationError("a nonlinear constraint is not finite at this plan")
+        return h, (np.array(rows).reshape(h.size, lay.size) if jacobian else None)
 
     @property
     def compiled(self) -> CompiledModel | None:
@@ -680,14 +774,21 @@ class SwitchedProblem:
         J = traj.cost
         t_forward = time.perf_counter() - t_start
 
+        empty_src = np.zeros((0, x0.shape[0]))
+
+        def backward(lam_end, cost_weight=1.0, node_src=empty_src):
+            """The adjoint sweep over this forward simulation: (costates, dJ/dtheta, dJ/dh)."""
+            if env_c is not None:
+                return self._compiled.adjoint(stages, kf, kl, dur, K, th, self._off, env_c, lam_end,
+                                              cost_weight, node_src)
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                return rk4_adjoint(stages, kf, kl, dur, K, th, self._off, env, self._jac, lam_end,
+                                   float(cost_weight), node_src)
+
         def sweep(ev: Evaluation) -> Evaluation:
             t_back = time.perf_counter()
             lam_end = np.asarray(self._terminal.grad_x(x_end, env), dtype=float)
-            if env_c is not None:
-                lam, gth, gdur = self._compiled.adjoint(stages, kf, kl, dur, K, th, self._off, env_c, lam_end)
-            else:
-                with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-                    lam, gth, gdur = rk4_adjoint(stages, kf, kl, dur, K, th, self._off, env, self._jac, lam_end)
+            lam, gth, gdur = backward(lam_end)
             for i, c in enumerate(self._switch):
                 g_cur, g_prev = c.grad(thetas[i + 1], thetas[i])
                 gth[self._off[i + 1] : self._off[i + 2]] += g_cur
@@ -699,9 +800,9 @@ class SwitchedProblem:
             structured = Gradient([gth[self._off[i] : self._off[i + 1]].copy() for i in range(lay.n_intervals)],
                                   gs.copy(), gdur, lam)
             return Evaluation(ev.fun, grad, ev.trajectory, structured, ev.time_forward,
-                              time.perf_counter() - t_back)
+                              time.perf_counter() - t_back, ev._sweep, ev._backward, ev._thetas)
 
-        ev = Evaluation(J, None, traj, None, t_forward, 0.0, sweep)
+        ev = Evaluation(J, None, traj, None, t_forward, 0.0, sweep, backward, thetas)
         return sweep(ev) if gradient else ev
 
     def _prepare(self, x0, t0, theta, tau) -> tuple[np.ndarray, float, np.ndarray]:

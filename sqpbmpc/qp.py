@@ -193,7 +193,22 @@ def project_feasible(z: np.ndarray, lb: np.ndarray, ub: np.ndarray, n_theta: int
 
 
 class FeasibleSet:
-    """The parameter box and the ordered switch times, with the exact projection onto them.
+    r"""The simple constraints of ``z``, with the exact Euclidean projection onto them.
+
+    The set is the parameter box (pinned parameters have equal bounds), groups
+    of parameters that must be equal, and the ordered switch times with
+    minimum interval lengths :math:`\delta_0..\delta_N`:
+
+    .. math::
+
+        s_1 \ge \delta_0,\quad s_{i+1} - s_i \ge \delta_i,\quad \Delta - s_N \ge \delta_N .
+
+    With :math:`c_i = \sum_{j < i} \delta_j` the shifted times :math:`u = s - c`
+    are ordered in :math:`[0, \Delta - \sum_j \delta_j]`, so the projection is
+    :func:`project_feasible` on :math:`u`; groups are projected onto their mean
+    (then clipped to the intersection of their bounds). After shifting back,
+    a gap that rounding left an ulp short is widened by single ulps, so the
+    constraints hold exactly as evaluated in floating point.
 
     Parameters
     ----------
@@ -202,18 +217,93 @@ class FeasibleSet:
     n_switches : int
         ``N``.
     s_lo, s_hi : float
-        Range of the relative switch times.
+        Range of the relative switch times (``s_lo`` is the first interval's minimum).
+    groups : sequence of int arrays, optional
+        Parameter positions (in ``z``) that must be equal.
+    min_lengths : ndarray, shape (N + 1,), optional
+        Minimum length of each interval (``s_lo`` raises the first one).
+
+    Raises
+    ------
+    ProblemDefinitionError
+        If the minimum lengths cannot fit in the horizon.
     """
 
-    def __init__(self, lb: np.ndarray, ub: np.ndarray, n_switches: int, s_lo: float, s_hi: float):
+    def __init__(self, lb: np.ndarray, ub: np.ndarray, n_switches: int, s_lo: float, s_hi: float,
+                 groups=(), min_lengths: np.ndarray | None = None):
+        from .exceptions import ProblemDefinitionError
+
         self.n_theta = lb.shape[0]
-        self.s_lo, self.s_hi = float(s_lo), float(s_hi)
-        self.zlb = np.concatenate((lb, np.full(n_switches, self.s_lo)))
-        self.zub = np.concatenate((ub, np.full(n_switches, self.s_hi)))
+        self.N = int(n_switches)
+        self.s_hi = float(s_hi)
+        self.groups = [np.asarray(g, dtype=np.int64) for g in groups]
+        lb = np.array(lb, dtype=float)
+        ub = np.array(ub, dtype=float)
+        for g in self.groups:
+            lb[g] = lb[g].max()
+            ub[g] = ub[g].min()
+        gaps = np.zeros(self.N + 1) if min_lengths is None else np.array(min_lengths, dtype=float)
+        if self.N:
+            gaps[0] = max(gaps[0], float(s_lo))
+        elif s_lo > 0:
+            gaps[0] = max(gaps[0], float(s_lo))
+        if gaps.sum() > self.s_hi * (1 + 1e-12):
+            raise ProblemDefinitionError(
+                f"the minimum interval lengths {gaps.tolist()} (sum {gaps.sum():.6g}) cannot fit in the "
+                f"horizon {self.s_hi:.6g}")
+        self.gaps = gaps
+        self.shifted = bool(np.any(gaps[1:] > 0.0)) if self.N else False
+        self.offsets = np.cumsum(gaps[:-1]) if self.N else np.zeros(0)  # c_1..c_N
+        self.s_lo = float(gaps[0]) if self.N else 0.0
+        if self.shifted:
+            self.u_lo, self.u_hi = 0.0, self.s_hi - float(gaps.sum())
+        else:
+            self.u_lo, self.u_hi = self.s_lo, self.s_hi - (float(gaps[-1]) if self.N else 0.0)
+        self.zlb = np.concatenate((lb, np.full(self.N, self.u_lo)))
+        self.zub = np.concatenate((ub, np.full(self.N, self.u_hi)))
+        self.lb, self.ub = lb, ub
 
     def project(self, z: np.ndarray, snap: np.ndarray | float = 0.0) -> np.ndarray:
-        """:func:`project_feasible` onto this set."""
-        return project_feasible(z, self.zlb, self.zub, self.n_theta, self.s_lo, self.s_hi, snap)
+        """The exact projection of ``z`` (see the class); ``snap`` as for :func:`project_feasible`."""
+        if not self.groups and not self.shifted:
+            return project_feasible(z, self.zlb, self.zub, self.n_theta, self.u_lo, self.u_hi, snap)
+        w = np.array(z, dtype=float)
+        for g in self.groups:
+            w[g] = w[g].mean()
+        if self.shifted:
+            w[self.n_theta:] -= self.offsets
+        out = project_feasible(w, self.zlb, self.zub, self.n_theta, self.u_lo, self.u_hi, snap)
+        if self.shifted:
+            s = out[self.n_theta:] + self.offsets
+            self._repair_gaps(s)
+            out[self.n_theta:] = s
+        return out
+
+    def _repair_gaps(self, s: np.ndarray) -> None:
+        """Widen gaps that rounding left short, by single ulps (forwards, then from the end)."""
+        g = self.gaps
+        if s[0] < g[0]:
+            s[0] = g[0]
+        for i in range(1, s.size):
+            while s[i] - s[i - 1] < g[i]:
+                s[i] = np.nextafter(s[i], np.inf)
+        k = s.size - 1
+        while self.s_hi - s[k] < g[-1]:
+            s[k] = np.nextafter(s[k], -np.inf)
+            for i in range(k, 0, -1):
+                while s[i] - s[i - 1] < g[i]:
+                    s[i - 1] = np.nextafter(s[i - 1], -np.inf)
+
+    def contains(self, z: np.ndarray) -> bool:
+        """Whether ``z`` satisfies every simple constraint exactly (in floating point)."""
+        th, s = z[:self.n_theta], z[self.n_theta:]
+        ok = bool(np.all(th >= self.lb) and np.all(th <= self.ub))
+        for grp in self.groups:
+            ok = ok and bool(np.all(z[grp] == z[grp[0]]))
+        if self.N:
+            edges = np.concatenate(([0.0], s, [self.s_hi]))
+            ok = ok and bool(np.all(np.diff(edges) >= self.gaps)) and s[0] >= self.s_lo
+        return ok
 
 
 @dataclass(frozen=True)
@@ -235,6 +325,10 @@ class QPStep:
         Why it failed (empty on success).
     time : float
         Wall time of the backend call (s).
+    slack : ndarray or None
+        Elastic slacks :math:`v` of the linearized nonlinear constraints.
+    multipliers : ndarray or None
+        The backend's multipliers of the linearized nonlinear constraints (if it returns duals).
     """
 
     d: np.ndarray | None
@@ -243,85 +337,137 @@ class QPStep:
     solver: str
     error: str
     time: float
+    slack: np.ndarray | None = None
+    multipliers: np.ndarray | None = None
 
 
 class QPSubproblem:
-    """The SQP's QP, built once per solve and updated at every iteration.
+    r"""The SQP's QP, built once per solve and updated at every iteration.
+
+    Over the variables :math:`(d, v)`, with :math:`v \in \mathbb{R}^{m}` the elastic
+    slacks of the ``m`` nonlinear constraints :math:`h(z) \le 0`:
+
+    .. math::
+
+        \min\ \tfrac12 d^T B d + g^T d + \mu \textstyle\sum_j v_j + \tfrac{\epsilon}{2} v^T v
+        \quad\text{s.t.}\quad
+        \begin{cases}
+        s_{k+1} + d_{k+1} - s_k - d_k \ge \delta_{k+1} & \text{(order, dwell times)}\\
+        l_j - z_j \le d_j \le u_j - z_j,\ |d_j| \le d_{\max} & \text{(bounds)}\\
+        d_a = d_b & \text{(shared parameters)}\\
+        r_l + \eta \le A (z + d) \le r_u - \eta & \text{(general rows, margin } \eta)\\
+        h(z) + \nabla h(z)\, d \le v,\ v \ge 0 & \text{(nonlinear, elastic)}
+        \end{cases}
+
+    The elastic form is always feasible; :math:`\epsilon` (tiny) keeps the QP
+    strictly convex for backends that need it.
 
     Parameters
     ----------
-    n_theta, n_switches : int
-        Sizes of the parameter and switch-time blocks of ``z``.
-    lb, ub : ndarray
-        Parameter bounds.
-    s_lo, s_hi : float
-        Range of the relative switch times.
-    A, b : ndarray, optional
-        Further constraints ``A z <= b``.
+    feasible : FeasibleSet
+        Bounds, groups, ordering and dwell times.
+    A, row_lower, row_upper : ndarray, optional
+        General rows on ``z``.
+    n_nonlinear : int
+        Number of nonlinear constraints ``m``.
     max_step : float
         Bound on every component of the step.
     """
 
-    def __init__(self, n_theta: int, n_switches: int, lb: np.ndarray, ub: np.ndarray, s_lo: float,
-                 s_hi: float, A: np.ndarray | None = None, b: np.ndarray | None = None,
-                 max_step: float = 1e4):
-        self.n_theta = n_theta
-        self.n = n_theta + n_switches
-        self.zlb = np.concatenate((lb, np.full(n_switches, s_lo)))
-        self.zub = np.concatenate((ub, np.full(n_switches, s_hi)))
+    def __init__(self, feasible: "FeasibleSet", A: np.ndarray | None = None, row_lower=None, row_upper=None,
+                 n_nonlinear: int = 0, max_step: float = 1e4):
+        self.fs = feasible
+        nt, N = feasible.n_theta, feasible.N
+        self.n_theta, self.N = nt, N
+        self.n = nt + N
+        self.m = int(n_nonlinear)
         self.max_step = float(max_step)
+        nx = self.n + self.m
+        self.dlb = np.concatenate((feasible.lb, np.full(N, feasible.s_lo)))
+        self.dub = np.concatenate((feasible.ub, np.full(N, feasible.s_hi - (feasible.gaps[-1] if N else 0.0))))
         rows = []
-        for k in range(n_switches - 1):
-            r = np.zeros(self.n)
-            r[n_theta + k] = 1.0
-            r[n_theta + k + 1] = -1.0
+        for k in range(N - 1):
+            r = np.zeros(nx)
+            r[nt + k], r[nt + k + 1] = 1.0, -1.0
             rows.append(r)
-        order = np.array(rows).reshape(-1, self.n)
-        self.n_order = order.shape[0]
-        if A is not None:
-            A = np.asarray(A, dtype=float).reshape(-1, self.n)
-            self.A = A
-            self.b = np.asarray(b, dtype=float).reshape(-1)
-            G = np.vstack((order, A))
-        else:
-            self.A = np.zeros((0, self.n))
-            self.b = np.zeros(0)
-            G = order
-        self.G_dense = G if G.shape[0] else None
-        self.G_sparse = sp.csc_matrix(G) if G.shape[0] else None
+        self.n_order = len(rows)
+        self.A = np.zeros((0, self.n)) if A is None else np.asarray(A, dtype=float).reshape(-1, self.n)
+        lo = np.zeros(0) if row_lower is None else np.asarray(row_lower, dtype=float)
+        hi = np.zeros(0) if row_upper is None else np.asarray(row_upper, dtype=float)
+        self.up_rows = np.nonzero(np.isfinite(hi))[0]
+        self.lo_rows = np.nonzero(np.isfinite(lo))[0]
+        self.row_hi = hi[self.up_rows] - 1e-9 * (1.0 + np.abs(hi[self.up_rows]))
+        self.row_lo = lo[self.lo_rows] + 1e-9 * (1.0 + np.abs(lo[self.lo_rows]))
+        for j in self.up_rows:
+            rows.append(np.concatenate((self.A[j], np.zeros(self.m))))
+        for j in self.lo_rows:
+            rows.append(np.concatenate((-self.A[j], np.zeros(self.m))))
+        self.n_fixed = len(rows)
+        self.G_fixed = np.array(rows, dtype=float).reshape(len(rows), nx)
+        eq = []
+        for grp in feasible.groups:
+            for j in grp[1:]:
+                r = np.zeros(nx)
+                r[grp[0]], r[j] = 1.0, -1.0
+                eq.append(r)
+        self.A_eq = np.array(eq, dtype=float).reshape(len(eq), nx) if eq else None
+        self.b_eq = np.zeros(len(eq)) if eq else None
+        self.gaps_mid = feasible.gaps[1:N] if N > 1 else np.zeros(0)
+        self.eps = 1e-8
 
-    def rhs(self, z: np.ndarray) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
-        """``h``, ``lb`` and ``ub`` of the step at the iterate ``z``."""
-        h = None
-        if self.G_dense is not None:
-            s = z[self.n_theta :]
-            parts = [s[1:] - s[:-1]] if self.n_order else []
-            if self.A.shape[0]:
-                parts.append(self.b - self.A @ z)
-            h = np.concatenate(parts)
-        lo = np.maximum(self.zlb - z, -self.max_step)
-        hi = np.minimum(self.zub - z, self.max_step)
-        return h, np.minimum(lo, 0.0), np.maximum(hi, 0.0)
+    def rhs(self, z: np.ndarray, h_nl=None, J_nl=None):
+        """``G``, ``h``, ``lb`` and ``ub`` of the QP at the iterate ``z``."""
+        s = z[self.n_theta:]
+        parts = [s[1:] - s[:-1] - self.gaps_mid] if self.n_order else []
+        if self.up_rows.size:
+            parts.append(self.row_hi - self.A[self.up_rows] @ z)
+        if self.lo_rows.size:
+            parts.append(self.A[self.lo_rows] @ z - self.row_lo)
+        G = self.G_fixed
+        if self.m:
+            Gn = np.hstack((J_nl, -np.eye(self.m)))
+            G = np.vstack((G, Gn))
+            parts.append(-np.asarray(h_nl, dtype=float))
+        h = np.concatenate(parts) if parts else None
+        lo = np.minimum(np.maximum(self.dlb - z, -self.max_step), 0.0)
+        hi = np.maximum(np.minimum(self.dub - z, self.max_step), 0.0)
+        if self.m:
+            lo = np.concatenate((lo, np.zeros(self.m)))
+            hi = np.concatenate((hi, np.full(self.m, np.inf)))
+        return (G if G.shape[0] else None), h, lo, hi
 
-    def violation(self, z: np.ndarray, d: np.ndarray, rhs=None) -> float:
-        """Largest violation of the QP's constraints by the step ``d`` at ``z`` (``rhs``: precomputed)."""
-        h, lo, hi = self.rhs(z) if rhs is None else rhs
-        v = max(0.0, float(np.max(lo - d, initial=0.0)), float(np.max(d - hi, initial=0.0)))
-        if h is not None:
-            v = max(v, float(np.max(self.G_dense @ d - h, initial=0.0)))
+    def violation(self, z: np.ndarray, x: np.ndarray, rhs=None) -> float:
+        """Largest violation of the QP's constraints by the QP point ``x`` at ``z``."""
+        G, h, lo, hi = self.rhs(z) if rhs is None else rhs
+        v = max(0.0, float(np.max(lo - x, initial=0.0)), float(np.max(x - hi, initial=0.0)))
+        if G is not None:
+            v = max(v, float(np.max(G @ x - h, initial=0.0)))
+        if self.A_eq is not None:
+            v = max(v, float(np.max(np.abs(self.A_eq @ x), initial=0.0)))
         return v
 
     def solve(self, B: np.ndarray, g: np.ndarray, z: np.ndarray, solver: str,
-              backend: QPBackend | None, options: Mapping[str, Any]) -> QPStep:
+              backend: QPBackend | None, options: Mapping[str, Any], h_nl=None, J_nl=None,
+              penalty: float = 0.0) -> QPStep:
         """Solve the QP for the step at ``z``; never raises for a backend failure."""
         import time
 
-        rhs = self.rhs(z)
-        h, lo, hi = rhs
+        rhs = self.rhs(z, h_nl, J_nl)
+        G, h, lo, hi = rhs
         sparse = backend is None and solver in qpsolvers.sparse_solvers and solver not in qpsolvers.dense_solvers
-        P = sp.csc_matrix(B) if sparse else B
-        G = (self.G_sparse if sparse else self.G_dense) if h is not None else None
-        problem = qpsolvers.Problem(P, g, G, h, None, None, lo, hi)
+        if self.m:
+            P = np.zeros((self.n + self.m,) * 2)
+            P[: self.n, : self.n] = B
+            P[self.n:, self.n:] = self.eps * np.eye(self.m)
+            q = np.concatenate((g, np.full(self.m, penalty)))
+        else:
+            P, q = B, g
+        Aeq = self.A_eq
+        if sparse:
+            P = sp.csc_matrix(P)
+            G = sp.csc_matrix(G) if G is not None else None
+            Aeq = sp.csc_matrix(Aeq) if Aeq is not None else None
+        problem = qpsolvers.Problem(P, q, G, h, Aeq, self.b_eq, lo, hi)
         t = time.perf_counter()
         try:
             with warnings.catch_warnings():
@@ -337,9 +483,14 @@ class QPSubproblem:
         x = getattr(sol, "x", None)
         if not getattr(sol, "found", x is not None) or x is None:
             return QPStep(None, False, math.inf, solver, "backend reported no solution", elapsed)
-        d = np.asarray(x, dtype=float).reshape(-1)
-        if d.shape != (self.n,) or not np.all(np.isfinite(d)):
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape != (self.n + self.m,) or not np.all(np.isfinite(x)):
             return QPStep(None, False, math.inf, solver, "backend returned a non-finite or misshapen point",
                           elapsed)
-        return QPStep(d, True, self.violation(z, d, rhs), solver, "", elapsed)
-
+        mult = None
+        if self.m:
+            zd = getattr(sol, "z", None)
+            if zd is not None and np.size(zd) == (G.shape[0] if G is not None else 0):
+                mult = np.maximum(np.asarray(zd, dtype=float).reshape(-1)[-self.m:], 0.0)
+        return QPStep(x[: self.n], True, self.violation(z, x, rhs), solver, "", elapsed,
+                      x[self.n:] if self.m else None, mult)

@@ -35,7 +35,7 @@ import numpy as np
 from .exceptions import InvalidArgumentError, SimulationError
 from .hessian import DampedBFGS
 from .problem import Evaluation, SwitchedProblem
-from .qp import DEFAULT_QP_SOLVER, FeasibleSet, QPSubproblem, available_qp_solvers, resolve_backend, tolerance_options
+from .qp import DEFAULT_QP_SOLVER, QPSubproblem, available_qp_solvers, resolve_backend, tolerance_options
 
 __all__ = ["SQPOptions", "SQPResult", "solve_sqp", "STATUS_MESSAGES"]
 
@@ -45,6 +45,7 @@ STATUS_MESSAGES = {
     0: "converged: projected-gradient norm below tol",
     1: "converged: step below step_tol",
     7: "converged: relative cost decrease below ftol",
+    8: "failed: the initial plan could not be made to meet the linear constraints",
     2: "stopped: iteration budget max_iter reached",
     3: "stopped: time budget max_time reached",
     4: "stopped by the callback",
@@ -113,6 +114,12 @@ class SQPOptions:
     #: Points of a QP step within this (relative to each variable's scale) of a bound or of the
     #: previous switch time are set onto it, so that active constraints are hit exactly.
     active_tol: float = 1e-9
+    #: Nonlinear constraints count as met when ``h <= constraint_tol``.
+    constraint_tol: float = 1e-6
+    #: Initial weight of the l1 merit function's constraint term, relative to ``max(1, |J|)``.
+    penalty: float = 10.0
+    #: Largest weight of the merit function's constraint term.
+    max_penalty: float = 1e8
     #: Powell damping threshold :math:`\\eta` of the BFGS update.
     bfgs_damping: float = 0.2
     #: Largest condition number of the BFGS matrix (smaller eigenvalues are raised).
@@ -129,7 +136,8 @@ class SQPOptions:
             raise InvalidArgumentError(f"SQPOptions.qp_options must be a mapping, got {self.qp_options!r}")
         if isinstance(self.qp_fallbacks, str) or not all(isinstance(f, str) for f in self.qp_fallbacks):
             raise InvalidArgumentError(f"SQPOptions.qp_fallbacks must be a tuple of names, got {self.qp_fallbacks!r}")
-        positive = ("tol", "max_time", "armijo", "max_step", "bfgs_max_condition")
+        positive = ("tol", "max_time", "armijo", "max_step", "bfgs_max_condition", "constraint_tol", "penalty",
+                    "max_penalty")
         for name in positive:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not v > 0 or math.isnan(v):
@@ -221,6 +229,11 @@ class SQPResult:
         Seconds spent in forward simulations, adjoint sweeps, QP backends, and overall.
     trajectory : Trajectory
         The simulated returned plan.
+    z : ndarray
+        The returned plan as the relative decision vector ``(theta, tau - t0)``.
+    constraint_violation : float
+        Largest violation of the nonlinear constraints at the returned plan
+        (linear constraints always hold exactly).
     """
 
     theta: list
@@ -246,6 +259,7 @@ class SQPResult:
     time_total: float
     trajectory: Any = None
     z: np.ndarray = None  # relative decision vector (theta, tau - t0)
+    constraint_violation: float = 0.0
 
     def __repr__(self) -> str:
         return (f"SQPResult(status={self.status}, success={self.success}, fun={self.fun:.10g}, "
@@ -354,8 +368,9 @@ def solve_sqp(
         raise InvalidArgumentError(f"tau0 must be {N} finite switch times, got {tau0!r}") from exc
     if tau_arr.shape != (N,) or not np.all(np.isfinite(tau_arr)):
         raise InvalidArgumentError(f"tau0 must be {N} finite switch times, got {tau0!r}")
-    lb, ub = problem.params_lower, problem.params_upper
-    feasible = FeasibleSet(lb, ub, N, s_lo, H)
+    feasible = problem.feasible_set(s_lo)
+    cons = problem.constraints
+    has_rows = cons.n_rows > 0
     z = feasible.project(np.concatenate((theta_flat, tau_arr - t0)))
     n = z.size
 
@@ -372,12 +387,15 @@ def solve_sqp(
             raise InvalidArgumentError(f"hessian must be a finite ({n}, {n}) matrix")
     bfgs = DampedBFGS(_variable_scale(problem), eta=options.bfgs_damping,
                       max_condition=options.bfgs_max_condition, B=hessian)
-    qp = QPSubproblem(nt, N, lb, ub, s_lo, H, max_step=options.max_step)
     chain = [(solver, backend)] + [(f, None) for f in options.qp_fallbacks
                                    if f != solver and f in available_qp_solvers()]
     qp_opts = {name: {**tolerance_options(name, options.qp_tol), **options.qp_options}
                if name == solver else tolerance_options(name, options.qp_tol) for name, _ in chain}
     cnt = _Counters()
+    scale = _variable_scale(problem)
+    snap = options.active_tol * scale
+    viol_tol = options.qp_violation_tol * float(np.max(scale, initial=1.0))
+    nonlinear = bool(cons.nonlinear)
 
     def evaluate(w, grad):
         ev = problem.evaluate(x0, t0, w, env, gradient=grad)
@@ -394,61 +412,122 @@ def solve_sqp(
         cnt.t_adj += ev.time_backward
         return ev
 
-    snap = options.active_tol * _variable_scale(problem)
-    viol_tol = options.qp_violation_tol * float(np.max(_variable_scale(problem), initial=1.0))
+    def constraints_at(ev, jac):
+        if not nonlinear:
+            return np.zeros(0), np.zeros((0, n))
+        t = time.perf_counter()
+        h, Jh = problem.nonlinear_constraints(ev, env, jacobian=jac)
+        cnt.t_adj += time.perf_counter() - t
+        return h, Jh
 
     def project(w, snap_active=False):
         return feasible.project(w, snap if snap_active else 0.0)
 
+    def admissible(w):
+        """Exactly feasible for the simple set (by construction) and for the general rows."""
+        return not has_rows or cons.row_violation(w) == 0.0
+
     def chi(w, g):
         return float(np.max(np.abs(project(w - g) - w), initial=0.0))
+
+    stationarity = [math.inf]  # the last measure: chi, or the scaled QP step with general constraints
+    h_now = [np.zeros(0)]
 
     def result(w, ev, status, nit, note=""):
         th = lay.unpack_theta(w)
         tau = t0 + w[nt:]
         msg = STATUS_MESSAGES[status] + (f"; {note}" if note else "")
         g = ev.grad if ev is not None and ev.grad is not None else np.full(n, np.nan)
+        if ev is None:
+            kkt = math.inf
+        elif has_rows or nonlinear:
+            kkt = stationarity[0]
+        else:
+            kkt = chi(w, g)
         return SQPResult(
             theta=th, tau=tau, fun=ev.fun if ev is not None else math.nan,
             x=np.concatenate((w[:nt], tau)), jac=g, success=status in (0, 1, 7), status=status,
-            message=msg, nit=nit, nfev=cnt.nfev, njev=cnt.njev,
-            kkt_residual=chi(w, g) if ev is not None else math.inf,
+            message=msg, nit=nit, nfev=cnt.nfev, njev=cnt.njev, kkt_residual=kkt,
             max_qp_violation=cnt.max_violation, qp_failures=cnt.qp_failures, qp_solves=cnt.qp_solves,
             fallbacks=list(cnt.fallbacks), hessian=bfgs.B.copy(), time_simulation=cnt.t_sim,
             time_adjoint=cnt.t_adj, time_qp=cnt.t_qp, time_total=time.perf_counter() - t_start,
             trajectory=ev.trajectory if ev is not None else None, z=w.copy(),
+            constraint_violation=float(max(0.0, np.max(h_now[0], initial=0.0))) if ev is not None else math.inf,
         )
 
+    if has_rows and not admissible(z):
+        z = _restore_rows(z, feasible, cons, chain, qp_opts, cnt, project, options.max_step)
+        if z is None:
+            z = feasible.project(np.concatenate((theta_flat, tau_arr - t0)))
+            return result(z, None, 8, 0, "no QP backend found a plan that meets the linear constraints")
     try:
         ev = evaluate(z, True)
+        h, Jh = constraints_at(ev, True)
     except SimulationError as exc:
         return result(z, None, 6, 0, str(exc))
+    h_now[0] = h
+    qp = QPSubproblem(feasible, cons.A, cons.row_lower, cons.row_upper, n_nonlinear=h.size,
+                      max_step=options.max_step)
+    mu = options.penalty * max(1.0, abs(ev.fun))
+
+    def merit(e, hv):
+        return e.fun + mu * float(np.sum(np.maximum(hv, 0.0)))
 
     notes: list[str] = []
     status = 2
     nit = 0
+    if n == 0:  # nothing to optimize: the plan is fixed
+        return result(z, ev, 0, 0, "the problem has no decision variables")
     while nit < options.max_iter:
         g = ev.grad
-        if chi(z, g) <= options.tol:
-            status = 0
-            break
+        if not (has_rows or nonlinear):
+            stationarity[0] = chi(z, g)
+            if stationarity[0] <= options.tol:
+                status = 0
+                break
         if time.perf_counter() - t_start >= options.max_time:
             status = 3
             break
-        d = _qp_step(qp, bfgs.B, g, z, chain, qp_opts, cnt, project, viol_tol, t_start + options.max_time)
+        step_qp = _qp_step(qp, bfgs.B, g, z, chain, qp_opts, cnt, viol_tol, t_start + options.max_time,
+                           h, Jh, mu)
+        d = lam = None
+        if step_qp is not None:
+            d = project(z + step_qp.d, snap_active=True) - z
+            lam = step_qp.multipliers
+            if has_rows and not admissible(z + d):
+                d = _pull_back(z, d, project, admissible)
+            if has_rows or nonlinear:
+                stationarity[0] = float(np.max(np.abs(d) / scale, initial=0.0))
+                if stationarity[0] <= options.tol and np.max(h, initial=0.0) <= options.constraint_tol:
+                    status = 0
+                    break
+            if nonlinear:
+                if lam is not None and lam.size:
+                    mu = max(mu, 1.5 * float(np.max(lam)))
+                if np.max(step_qp.slack, initial=0.0) > options.constraint_tol and mu < options.max_penalty:
+                    mu = min(10.0 * mu, options.max_penalty)  # the linearization cannot be met: weigh it more
+        phi0 = merit(ev, h)
         accepted = None
-        if d is not None and g @ d < 0.0:
-            accepted = _line_search(evaluate, project, z, ev.fun, g, d, options, t_start)
+        if d is not None:
+            lin = h + Jh @ d if nonlinear else h
+            slope = float(g @ d) - mu * float(np.sum(np.maximum(h, 0.0)) - np.sum(np.maximum(lin, 0.0)))
+            if slope < 0.0:
+                accepted = _line_search(evaluate, project, admissible, z, phi0, slope, d, options, t_start,
+                                        (lambda e: constraints_at(e, False)[0]) if nonlinear else None, merit)
         if accepted is None and time.perf_counter() - t_start >= options.max_time:
             status = 3  # a QP call or the line search ran out of time: no further attempt
             break
         if accepted is None:
+            if has_rows or nonlinear:
+                status = 5  # no safe first-order fallback exists with general constraints
+                break
             # The QP step failed or gave no decrease: reset the curvature and try a
             # projected-gradient step, the safe first-order fallback.
             bfgs.reset()
             d = project(z - g / np.diag(bfgs.B)) - z
-            if d is not None and g @ d < 0.0:
-                accepted = _line_search(evaluate, project, z, ev.fun, g, d, options, t_start)
+            if g @ d < 0.0:
+                accepted = _line_search(evaluate, project, admissible, z, phi0, float(g @ d), d, options,
+                                        t_start, None, merit)
             if accepted is None:
                 status = 5
                 break
@@ -456,13 +535,18 @@ def solve_sqp(
         alpha, z_new, ev_new = accepted
         try:
             ev_new = gradient_of(ev_new)
+            h_new, Jh_new = constraints_at(ev_new, True)
         except SimulationError:  # a non-finite adjoint at an accepted point
             status = 5
             break
         step = z_new - z
-        bfgs.update(step, ev_new.grad - g)
-        f_old = ev.fun
-        z, ev = z_new, ev_new
+        y = ev_new.grad - g
+        if nonlinear and lam is not None:
+            y = y + (Jh_new - Jh).T @ lam  # the change of the Lagrangian's gradient
+        bfgs.update(step, y)
+        f_old = phi0
+        z, ev, h, Jh = z_new, ev_new, h_new, Jh_new
+        h_now[0] = h
         nit += 1
         if callback is not None:
             try:
@@ -473,19 +557,48 @@ def solve_sqp(
         if np.max(np.abs(step)) <= options.step_tol:
             status = 1
             break
-        if options.ftol > 0.0 and f_old - ev.fun <= options.ftol * max(1.0, abs(ev.fun)):
+        if options.ftol > 0.0 and f_old - merit(ev, h) <= options.ftol * max(1.0, abs(ev.fun)):
             status = 7
             break
     else:
-        if chi(z, ev.grad) <= options.tol:
+        if not (has_rows or nonlinear) and chi(z, ev.grad) <= options.tol:
             status = 0
     if cnt.qp_failures:
         notes.append(f"{cnt.qp_failures} of {cnt.qp_solves} QP solves failed and were recovered")
+    if nonlinear and np.max(h, initial=0.0) > options.constraint_tol:
+        notes.append(f"nonlinear constraints violated by {float(np.max(h)):.3g}")
     return result(z, ev, status, nit, "; ".join(notes))
 
 
-def _qp_step(qp, B, g, z, chain, qp_opts, cnt, project, viol_tol, deadline=math.inf):
-    """A feasible step from the first backend of the chain that succeeds, or None.
+def _pull_back(z, d, project, admissible):
+    """Shorten a step until the general rows hold exactly (the iterate ``z`` satisfies them)."""
+    alpha = 1.0
+    for _ in range(60):
+        alpha *= 0.5
+        w = project(z + alpha * d)
+        if admissible(w):
+            return w - z
+    return np.zeros_like(d)
+
+
+def _restore_rows(z, feasible, cons, chain, qp_opts, cnt, project, max_step):
+    """The nearest point that meets the general rows exactly (a projection QP), or None."""
+    qp = QPSubproblem(feasible, cons.A, cons.row_lower, cons.row_upper, max_step=max_step)
+    eye = np.eye(z.size)
+    for name, backend in chain:
+        step = qp.solve(eye, np.zeros(z.size), z, name, backend, qp_opts[name])
+        cnt.qp_solves += 1
+        cnt.t_qp += step.time
+        if step.found:
+            w = project(z + step.d)
+            if cons.row_violation(w) == 0.0:
+                return w
+        cnt.qp_failures += 1
+    return None
+
+
+def _qp_step(qp, B, g, z, chain, qp_opts, cnt, viol_tol, deadline=math.inf, h=None, Jh=None, penalty=0.0):
+    """The step of the first backend of the chain that succeeds (a :class:`QPStep`), or None.
 
     A backend point that violates the QP's constraints by more than ``viol_tol``
     counts as a failure (its violation is still recorded). A running backend is
@@ -493,7 +606,7 @@ def _qp_step(qp, B, g, z, chain, qp_opts, cnt, project, viol_tol, deadline=math.
     has passed no further backend of the chain is tried.
     """
     for k, (name, backend) in enumerate(chain):
-        step = qp.solve(B, g, z, name, backend, qp_opts[name])
+        step = qp.solve(B, g, z, name, backend, qp_opts[name], h, Jh, penalty)
         cnt.qp_solves += 1
         cnt.t_qp += step.time
         if step.found:
@@ -501,31 +614,37 @@ def _qp_step(qp, B, g, z, chain, qp_opts, cnt, project, viol_tol, deadline=math.
         if step.found and step.violation <= viol_tol:
             if k:
                 cnt.fallbacks.append(name)
-            return project(z + step.d, snap_active=True) - z
+            return step
         cnt.qp_failures += 1
         if time.perf_counter() >= deadline:
             break
     return None
 
 
-def _line_search(evaluate, project, z, f0, g, d, options, t_start):
-    """Backtracking Armijo search along ``d``; a non-finite trial is a rejected step.
+def _line_search(evaluate, project, admissible, z, phi0, slope, d, options, t_start, constraint_values, merit):
+    r"""Backtracking Armijo search on the merit function along ``d``.
 
-    Trial points are projected again, so that rounding in ``z + alpha d`` cannot
-    move them off the feasible set by an ulp. Returns ``(alpha, point,
-    evaluation)`` for the accepted point (whose gradient the caller adds from
-    the stored forward sweep), or ``None``.
+    The merit is the cost plus :math:`\mu \sum_j \max(0, h_j)` (just the cost
+    without nonlinear constraints); ``slope`` is its directional derivative
+    predicted by the QP. A trial that cannot be simulated, or that violates a
+    general linear row in floating point, is a rejected step. Trial points are
+    projected again, so that rounding in ``z + alpha d`` cannot move them off
+    the feasible set by an ulp. Returns ``(alpha, point, evaluation)`` for the
+    accepted point (whose gradient the caller adds from the stored forward
+    sweep), or ``None``.
     """
-    slope = float(g @ d)
     alpha = 1.0
     for _ in range(options.max_backtracks + 1):
         trial = project(z + alpha * d)
-        try:
-            ev = evaluate(trial, False)
-            f = ev.fun
-        except SimulationError:
-            f = math.inf
-        if f <= f0 + options.armijo * alpha * slope:
+        phi, ev = math.inf, None
+        if admissible(trial):
+            try:
+                ev = evaluate(trial, False)
+                hv = constraint_values(ev) if constraint_values is not None else np.zeros(0)
+                phi = merit(ev, hv)
+            except SimulationError:
+                phi = math.inf
+        if phi <= phi0 + options.armijo * alpha * slope:
             return alpha, trial, ev
         if time.perf_counter() - t_start >= options.max_time:
             return None

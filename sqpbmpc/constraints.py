@@ -1,0 +1,413 @@
+r"""Hard constraints on the plan: linear ones on ``z`` and nonlinear ones on the trajectory.
+
+The decision vector is :math:`z = (\theta_0..\theta_N, s_1..s_N)` with relative
+switch times :math:`s_i = \tau_i - t_0`, so that constraints on switch times
+do not move with the horizon. Declared on a problem with
+``SwitchedProblem(..., constraints=[...])``:
+
+Linear constraints (held exactly at every iterate the SQP accepts):
+
+- :func:`dwell_time`: every interval lasts at least :math:`\delta`,
+  :math:`\tau_{i+1} - \tau_i \ge \delta` (and :math:`\tau_1 - t_0 \ge \delta_{first}`,
+  :math:`t_0 + \Delta - \tau_N \ge \delta_{last}`). Handled by the exact
+  projection, like the ordering (the gaps shift the ordered chain).
+- :func:`pinned`: :math:`\theta_{i,k} = v` (a bound with ``lower = upper``).
+- :func:`shared`: :math:`\theta_{i,k} = \theta_{j,k}` for a set of intervals
+  (projection onto equal values, exact).
+- :func:`rate_limit`: :math:`|\theta_{i,k} - \theta_{i-1,k}| \le c_k`.
+- :class:`LinearConstraint`: any :math:`l \le A z \le u`.
+
+The last two are general rows of the QP. The QP enforces them with a margin
+of ``1e-9 (1 + |bound|)``, and the SQP accepts a point only if ``A @ z``,
+evaluated in floating point, satisfies every row; a backend point that does
+not is pulled back towards the current (feasible) iterate until it does.
+
+Nonlinear constraints, linearized in the QP (an elastic :math:`\ell_1` QP that
+is always feasible) with an :math:`\ell_1` merit function for the line
+search; their gradients come from adjoint sweeps of the same simulation:
+
+- :class:`TerminalConstraint`: :math:`g(x(t_0 + \Delta), O) \le 0` (componentwise).
+- :class:`PathConstraint`: :math:`c(x(t_k), \theta_{i(k)}, O) \le 0` at every grid
+  node :math:`t_k` after :math:`t_0`, aggregated into one smooth constraint by the
+  Kreisselmeier--Steinhauser function
+
+  .. math::
+
+      \mathrm{KS}_\rho(c) = c_{\max} + \frac{1}{\rho}\log\sum_{k,j}
+      e^{\rho (c_{kj} - c_{\max})} \;\ge\; \max_{k,j} c_{kj},
+
+  which is conservative by at most :math:`\log(\#\text{terms})/\rho`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .derivatives import fd_jacobian
+from .exceptions import ProblemDefinitionError
+
+__all__ = [
+    "LinearConstraint",
+    "DwellTime",
+    "Pinned",
+    "Shared",
+    "TerminalConstraint",
+    "PathConstraint",
+    "RateLimit",
+    "ConstraintSet",
+    "compile_constraints",
+    "dwell_time",
+    "pinned",
+    "shared",
+    "rate_limit",
+    "linear_constraint",
+]
+
+
+@dataclass(frozen=True)
+class LinearConstraint:
+    """General linear rows ``lower <= A z <= upper`` on ``z = (theta, tau - t0)``.
+
+    Attributes
+    ----------
+    A : ndarray, shape (m, dim z)
+        Row matrix.
+    lower, upper : ndarray, shape (m,)
+        Bounds (``-inf``/``inf`` for one-sided rows).
+    name : str
+        Label for reports.
+    """
+
+    A: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    name: str = "linear"
+
+    def __post_init__(self):
+        A = np.atleast_2d(np.asarray(self.A, dtype=float))
+        lo = np.broadcast_to(np.asarray(self.lower, dtype=float), (A.shape[0],)).copy()
+        hi = np.broadcast_to(np.asarray(self.upper, dtype=float), (A.shape[0],)).copy()
+        if not np.all(np.isfinite(A)):
+            raise ProblemDefinitionError(f"constraint {self.name}: A must be finite")
+        if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
+            raise ProblemDefinitionError(f"constraint {self.name}: need lower <= upper (no NaN)")
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "lower", lo)
+        object.__setattr__(self, "upper", hi)
+
+
+def linear_constraint(A, b, name: str = "A z <= b") -> LinearConstraint:
+    """The user constraint :math:`A z \\le b` on ``z = (theta, tau - t0)``."""
+    A = np.atleast_2d(np.asarray(A, dtype=float))
+    return LinearConstraint(A, np.full(A.shape[0], -np.inf), np.asarray(b, dtype=float), name)
+
+
+@dataclass(frozen=True)
+class DwellTime:
+    """Every interval lasts at least ``min_interval`` (see :func:`dwell_time`)."""
+
+    min_interval: float
+    first: float | None = None
+    last: float | None = None
+
+
+def dwell_time(min_interval: float, first: float | None = None, last: float | None = None) -> DwellTime:
+    r"""Minimum dwell time: :math:`\tau_{i+1} - \tau_i \ge \delta` for every interval.
+
+    Parameters
+    ----------
+    min_interval : float
+        :math:`\delta \ge 0` for the intervals between two switches.
+    first : float, optional
+        Minimum of :math:`\tau_1 - t_0` (default ``min_interval``); the MPC's
+        own first-interval minimum ``dt`` applies on top.
+    last : float, optional
+        Minimum of :math:`t_0 + \Delta - \tau_N` (default ``min_interval``).
+    """
+    return DwellTime(float(min_interval), None if first is None else float(first),
+                     None if last is None else float(last))
+
+
+@dataclass(frozen=True)
+class Pinned:
+    """``theta[interval][index] == value`` (see :func:`pinned`)."""
+
+    interval: int
+    index: int
+    value: float
+
+
+def pinned(interval: int, index: int, value: float) -> Pinned:
+    r"""Pin a parameter: :math:`\theta_{i,k} = v`, enforced as the bounds :math:`v \le \theta_{i,k} \le v`."""
+    return Pinned(int(interval), int(index), float(value))
+
+
+@dataclass(frozen=True)
+class Shared:
+    """``theta[i][index]`` equal for every ``i`` in ``intervals`` (see :func:`shared`)."""
+
+    index: int
+    intervals: tuple
+
+
+def shared(index: int, intervals: Sequence[int] | None = None) -> Shared:
+    r"""Share a parameter between intervals: :math:`\theta_{i,k} = \theta_{j,k}` for all listed ``i, j``.
+
+    Parameters
+    ----------
+    index : int
+        Parameter index ``k``.
+    intervals : sequence of int, optional
+        The intervals that share it (default: all).
+    """
+    return Shared(int(index), tuple(int(i) for i in intervals) if intervals is not None else ())
+
+
+@dataclass(frozen=True)
+class RateLimit:
+    """``|theta[i][index] - theta[i-1][index]| <= max_change`` (see :func:`rate_limit`)."""
+
+    index: int
+    max_change: float
+
+
+def rate_limit(index: int, max_change: float) -> RateLimit:
+    r"""Bound the change of a parameter between consecutive behaviors, :math:`|\theta_{i,k} - \theta_{i-1,k}| \le c`."""
+    if not max_change >= 0:
+        raise ProblemDefinitionError(f"rate_limit: max_change must be >= 0, got {max_change!r}")
+    return RateLimit(int(index), float(max_change))
+
+
+@dataclass(frozen=True)
+class TerminalConstraint:
+    """A terminal constraint :math:`g(x(t_0 + \\Delta), O) \\le 0` (componentwise).
+
+    Attributes
+    ----------
+    fun : callable
+        ``g(x, env) -> float or ndarray (m,)``.
+    grad : callable or None
+        ``(x, env) -> ndarray (m, n)`` (or ``(n,)`` for a scalar ``g``); central
+        differences when omitted.
+    name : str
+        Label.
+    """
+
+    fun: Callable
+    grad: Callable | None = None
+    name: str = "terminal"
+
+    def values(self, x, env) -> np.ndarray:
+        return np.atleast_1d(np.asarray(self.fun(x, env), dtype=float))
+
+    def jacobian(self, x, env) -> np.ndarray:
+        if self.grad is not None:
+            return np.atleast_2d(np.asarray(self.grad(x, env), dtype=float))
+        return fd_jacobian(lambda y: self.values(y, env), x)
+
+
+@dataclass(frozen=True)
+class PathConstraint:
+    """A path constraint :math:`c(x(t_k), \\theta, O) \\le 0` at the grid nodes, KS-aggregated.
+
+    Attributes
+    ----------
+    fun : callable
+        ``c(x, theta, env) -> float or ndarray (m,)``.
+    grad_x : callable or None
+        ``(x, theta, env) -> ndarray (m, n)``; central differences when omitted.
+    grad_params : callable or None
+        ``(x, theta, env) -> ndarray (m, p)``; central differences when omitted.
+    rho : float
+        KS aggregation sharpness :math:`\\rho` (in the units of ``1 / c``).
+    name : str
+        Label.
+    """
+
+    fun: Callable
+    grad_x: Callable | None = None
+    grad_params: Callable | None = None
+    rho: float = 50.0
+    name: str = "path"
+
+    def __post_init__(self):
+        if not self.rho > 0:
+            raise ProblemDefinitionError(f"path constraint {self.name}: rho must be > 0")
+
+    def values(self, x, theta, env) -> np.ndarray:
+        return np.atleast_1d(np.asarray(self.fun(x, theta, env), dtype=float))
+
+    def jac_x(self, x, theta, env) -> np.ndarray:
+        if self.grad_x is not None:
+            return np.atleast_2d(np.asarray(self.grad_x(x, theta, env), dtype=float))
+        return fd_jacobian(lambda y: self.values(y, theta, env), x)
+
+    def jac_params(self, x, theta, env) -> np.ndarray:
+        if self.grad_params is not None:
+            return np.atleast_2d(np.asarray(self.grad_params(x, theta, env), dtype=float)).reshape(-1, theta.size)
+        return fd_jacobian(lambda p: self.values(x, p, env), theta)
+
+
+@dataclass(frozen=True)
+class ConstraintSet:
+    """A problem's constraints, sorted by how the SQP enforces them.
+
+    Attributes
+    ----------
+    lower, upper : ndarray
+        Parameter bounds with pinned parameters applied.
+    groups : tuple of int arrays
+        Positions in ``z`` of parameters that must be equal.
+    min_lengths : ndarray, shape (N + 1,)
+        Minimum length of every interval (dwell times).
+    A, row_lower, row_upper : ndarray
+        General rows ``row_lower <= A z <= row_upper`` (rate limits and user rows).
+    nonlinear : tuple
+        :class:`TerminalConstraint` and :class:`PathConstraint` objects.
+    """
+
+    lower: np.ndarray
+    upper: np.ndarray
+    groups: tuple
+    min_lengths: np.ndarray
+    A: np.ndarray
+    row_lower: np.ndarray
+    row_upper: np.ndarray
+    nonlinear: tuple
+
+    @property
+    def n_rows(self) -> int:
+        """Number of general linear rows."""
+        return self.A.shape[0]
+
+    def row_violation(self, z: np.ndarray) -> float:
+        """Largest violation of the general rows at ``z`` (0 when all hold in floating point)."""
+        if not self.n_rows:
+            return 0.0
+        Az = self.A @ z
+        return float(max(0.0, np.max(Az - self.row_upper), np.max(self.row_lower - Az)))
+
+
+def _position(layout, interval: int, index: int, what: str) -> int:
+    if not (0 <= interval < layout.n_intervals):
+        raise ProblemDefinitionError(f"{what}: interval {interval} is not in 0..{layout.n_intervals - 1}")
+    if not (0 <= index < layout.n_params[interval]):
+        raise ProblemDefinitionError(
+            f"{what}: interval {interval} has {layout.n_params[interval]} parameters, no index {index}")
+    return int(layout.offsets[interval]) + index
+
+
+def compile_constraints(constraints, layout, lower: np.ndarray, upper: np.ndarray, horizon: float) -> ConstraintSet:
+    """Sort a problem's constraint declarations and check that they can be met.
+
+    Raises
+    ------
+    ProblemDefinitionError
+        For a malformed constraint, or a constraint set that no plan satisfies
+        (checked by a linear program over the bounds, the ordering, the dwell
+        times and the general rows).
+    """
+    lb, ub = np.array(lower, dtype=float), np.array(upper, dtype=float)
+    N, size = layout.n_switches, layout.size
+    gaps = np.zeros(N + 1)
+    groups, rows, lo, hi, nonlinear = [], [], [], [], []
+    for c in constraints:
+        if isinstance(c, DwellTime):
+            d = c.min_interval
+            first = d if c.first is None else c.first
+            last = d if c.last is None else c.last
+            if min(d, first, last) < 0 or not np.isfinite([d, first, last]).all():
+                raise ProblemDefinitionError(f"dwell_time: lengths must be finite and >= 0, got {c}")
+            new = np.full(N + 1, d)
+            new[0], new[-1] = first, last
+            if N == 0:
+                new[:] = 0.0
+            gaps = np.maximum(gaps, new)
+        elif isinstance(c, Pinned):
+            j = _position(layout, c.interval, c.index, "pinned")
+            if not (lb[j] <= c.value <= ub[j]):
+                raise ProblemDefinitionError(
+                    f"pinned: value {c.value} of theta[{c.interval}][{c.index}] is outside its bounds [{lb[j]}, {ub[j]}]")
+            lb[j] = ub[j] = c.value
+        elif isinstance(c, Shared):
+            its = c.intervals or tuple(range(layout.n_intervals))
+            groups.append(np.array([_position(layout, i, c.index, "shared") for i in its], dtype=np.int64))
+        elif isinstance(c, RateLimit):
+            for i in range(1, layout.n_intervals):
+                r = np.zeros(size)
+                r[_position(layout, i, c.index, "rate_limit")] = 1.0
+                r[_position(layout, i - 1, c.index, "rate_limit")] = -1.0
+                rows.append(r)
+                lo.append(-c.max_change)
+                hi.append(c.max_change)
+        elif isinstance(c, LinearConstraint):
+            if c.A.shape[1] != size:
+                raise ProblemDefinitionError(
+                    f"constraint {c.name}: A has {c.A.shape[1]} columns; z has {size} entries")
+            rows.extend(c.A)
+            lo.extend(c.lower)
+            hi.extend(c.upper)
+        elif isinstance(c, (TerminalConstraint, PathConstraint)):
+            nonlinear.append(c)
+        else:
+            raise ProblemDefinitionError(f"unknown constraint {c!r}")
+    if gaps.sum() > horizon * (1 + 1e-12):
+        raise ProblemDefinitionError(
+            f"infeasible constraints: the dwell times {gaps.tolist()} add up to {gaps.sum():.6g}, more than "
+            f"the horizon {horizon:.6g}")
+    for g in groups:
+        if lb[g].max() > ub[g].min():
+            raise ProblemDefinitionError(f"infeasible constraints: shared parameters {g.tolist()} have disjoint bounds")
+    A = np.array(rows, dtype=float).reshape(len(rows), size)
+    cs = ConstraintSet(lb, ub, tuple(groups), gaps, A, np.array(lo, dtype=float), np.array(hi, dtype=float),
+                       tuple(nonlinear))
+    if A.shape[0] or groups:
+        _check_feasible(cs, layout, horizon)
+    return cs
+
+
+def _check_feasible(cs: ConstraintSet, layout, horizon: float, s_lo: float = 0.0) -> None:
+    """A linear program: is there any ``z`` meeting the bounds, order, dwell times, groups and rows?"""
+    from scipy.optimize import linprog
+
+    nt, N, size = layout.n_theta, layout.n_switches, layout.size
+    A_ub, b_ub, A_eq, b_eq = [], [], [], []
+    gaps = cs.min_lengths.copy()
+    if N:
+        gaps[0] = max(gaps[0], s_lo)
+    for i in range(N):  # s_{i} - s_{i+1} <= -gap_i   (s_0 = 0)
+        r = np.zeros(size)
+        r[nt + i] = -1.0
+        if i:
+            r[nt + i - 1] = 1.0
+        A_ub.append(r)
+        b_ub.append(-gaps[i])
+    if N:
+        r = np.zeros(size)
+        r[nt + N - 1] = 1.0
+        A_ub.append(r)
+        b_ub.append(horizon - gaps[-1])
+    for g in cs.groups:
+        for j in g[1:]:
+            r = np.zeros(size)
+            r[g[0]], r[j] = 1.0, -1.0
+            A_eq.append(r)
+            b_eq.append(0.0)
+    for r, l, u in zip(cs.A, cs.row_lower, cs.row_upper):
+        if np.isfinite(u):
+            A_ub.append(r)
+            b_ub.append(u)
+        if np.isfinite(l):
+            A_ub.append(-r)
+            b_ub.append(-l)
+    bounds = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b)
+              for a, b in zip(cs.lower, cs.upper)] + [(0.0, horizon)] * N
+    res = linprog(np.zeros(size), A_ub=np.array(A_ub).reshape(-1, size) if A_ub else None,
+                  b_ub=np.array(b_ub) if b_ub else None, A_eq=np.array(A_eq) if A_eq else None,
+                  b_eq=np.array(b_eq) if b_eq else None, bounds=bounds, method="highs")
+    if res.status == 2:
+        raise ProblemDefinitionError("infeasible constraints: no plan satisfies the bounds, the ordering, the "
+                                     "dwell times and the linear constraints together")
