@@ -35,6 +35,16 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return v
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="sqpbmpc", description="Behavior-based switch-time MPC solved by SQP.")
     p.add_argument("--version", action="version", version=f"sqpbmpc {__version__}")
@@ -59,6 +69,27 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--qp-solver", default=DEFAULT_QP_SOLVER, help="QP backend of every MPC step")
     rep.add_argument("--jobs", type=_positive_int, default=1, help="closed loops run in parallel")
     rep.add_argument("--force", action="store_true", help="overwrite an earlier report in --out")
+    cmp_ = sub.add_parser("compare", help="compare QP backends and outer methods on the same closed loops")
+    cmp_.add_argument("--qp-solvers", nargs="+", default=None, metavar="NAME",
+                      help="QP backends of the SQP (default: every one 'sqpbmpc solvers' lists)")
+    cmp_.add_argument("--methods", nargs="+", default=None, metavar="METHOD",
+                      help="outer methods: sqp, projected-gradient, slsqp, trust-constr, casadi-ipopt "
+                           "(default: all that are installed)")
+    cmp_.add_argument("--out", default="compare", help="output folder (default ./compare); a run there resumes")
+    cmp_.add_argument("--quick", action="store_true", help="N = 1, 2 and 5 s closed loops (a few minutes)")
+    cmp_.add_argument("--problems", nargs="+", default=None, choices=["orbit", "navigation", "forest", "gap", "zigzag"],
+                      help="cases to run (default orbit and navigation in every environment)")
+    cmp_.add_argument("--switches", nargs="+", type=_nonneg_int, default=None, metavar="N",
+                      help="values of N (default 0..4, quick 1 2)")
+    cmp_.add_argument("--duration", type=_positive_float, default=None,
+                      help="closed-loop length in seconds (default: the scenario's; quick 5)")
+    cmp_.add_argument("--qp-profiles", nargs="+", default=None, choices=["default", "1e-10"],
+                      help="QP tolerance profiles (default both)")
+    cmp_.add_argument("--jobs", type=_positive_int, default=1, help="closed loops run in parallel processes")
+    cmp_.add_argument("--dask-scheduler", default=None, metavar="ADDRESS",
+                      help="run on a Dask cluster (e.g. tcp://host:8786) instead of local processes")
+    cmp_.add_argument("--retry-failed", action="store_true", help="run again the runs recorded as failed")
+    cmp_.add_argument("--force", action="store_true", help="start over: forget the results in --out")
     bench = sub.add_parser("bench", help="print the performance table and the targets")
     bench.add_argument("--quick", action="store_true", help="fewer repeats and shorter runs")
     bench.add_argument("--qp-solver", default=DEFAULT_QP_SOLVER, help="backend of the MPC-step comparisons")
@@ -108,6 +139,20 @@ def main(argv: Sequence[str] | None = None) -> int:
             checked = sum(1 for c in data["claims"] if c["holds"] is not None)
             print(f"wrote {args.out}/report.md and results.json ({len(data['cases'])} closed loops, "
                   f"{held} of {checked} claims hold)")
+            return 0
+        if args.command == "compare":
+            from .experiments.compare import compare
+            from .qp import resolve_backend
+
+            for name in args.qp_solvers or ():
+                resolve_backend(name)  # a typo fails at once, not as a column of failed runs
+            res = compare(args.out, quick=args.quick, qp_solvers=args.qp_solvers, methods=args.methods,
+                          problems=args.problems, switches=args.switches, duration=args.duration,
+                          qp_profiles=args.qp_profiles, jobs=args.jobs, dask_scheduler=args.dask_scheduler,
+                          force=args.force, retry_failed=args.retry_failed, echo=_echo)
+            failed = sum(1 for r in res.rows if not r.ok)
+            print(f"wrote {args.out}/report.md and results.csv ({len(res.rows)} runs: {res.ran} now, "
+                  f"{res.skipped} resumed; {failed} failed)")
             return 0
         if args.command == "bench":
             from .bench import run_benchmarks

@@ -13,7 +13,7 @@ import numpy as np
 from ..closedloop import ClosedLoopLog, simulate_closed_loop
 from ..exceptions import InvalidArgumentError
 from ..mpc import MPCController
-from ..qp import resolve_backend
+from ..qp import DEFAULT_QP_SOLVER, resolve_backend
 from ..sqp import SQPOptions
 from .io import atomic_savefig, atomic_write_csv, atomic_write_json
 
@@ -24,7 +24,7 @@ PROBLEMS = ("orbit", "navigation")
 ENV_NAMES = ("forest", "gap", "zigzag")
 
 #: SQP settings of every MPC step in the experiments (a per-step iteration budget for real-time use).
-DEFAULT_MPC_OPTIONS = SQPOptions(tol=1e-6, max_iter=25)
+DEFAULT_MPC_OPTIONS = SQPOptions.for_mpc()
 
 
 @dataclass(frozen=True)
@@ -45,14 +45,18 @@ class CaseSpec:
         Settings passed to the problem builder (e.g. ``{"rho_r": 0.0}``).
     options : SQPOptions
         SQP settings of every MPC step.
+    duration : float or None
+        Length of the closed loop in seconds; ``None`` keeps the scenario's own
+        (shorter runs for quick comparisons).
     """
 
     problem: str
     env: str | None = None
     switches: int = 2
-    qp_solver: str = "osqp"
+    qp_solver: str = DEFAULT_QP_SOLVER
     overrides: dict = field(default_factory=dict)
     options: SQPOptions = DEFAULT_MPC_OPTIONS
+    duration: float | None = None
 
     def __post_init__(self):
         if self.problem not in PROBLEMS:
@@ -67,12 +71,19 @@ class CaseSpec:
         if isinstance(self.switches, bool) or not isinstance(self.switches, (int, np.integer)) or self.switches < 0:
             raise InvalidArgumentError(f"switches must be a non-negative integer, got {self.switches!r}")
         resolve_backend(self.qp_solver)
+        if self.duration is not None:
+            d = self.duration
+            if isinstance(d, bool) or not isinstance(d, (int, float, np.integer, np.floating)) or not d > 0:
+                raise InvalidArgumentError(f"duration must be a positive number of seconds, got {d!r}")
+            object.__setattr__(self, "duration", float(d))
 
     @property
     def key(self) -> str:
         """A file-system friendly name of the case."""
         parts = [self.problem] + ([self.env] if self.env else []) + [f"N{self.switches}", self.qp_solver]
         parts += [f"{k}{v:g}" if isinstance(v, (int, float)) else f"{k}{v}" for k, v in sorted(self.overrides.items())]
+        if self.duration is not None:
+            parts.append(f"d{self.duration:g}")
         return "_".join(parts)
 
 
@@ -111,7 +122,8 @@ def _terminal_progress(label: str) -> Callable[[int, int], None] | None:
     return show
 
 
-def run_case(spec: CaseSpec, progress: bool | Callable[[int, int], None] = True) -> CaseResult:
+def run_case(spec: CaseSpec, progress: bool | Callable[[int, int], None] = True,
+             controller: Callable[[Any], MPCController] | None = None) -> CaseResult:
     """Run a closed loop and measure it.
 
     Parameters
@@ -120,6 +132,10 @@ def run_case(spec: CaseSpec, progress: bool | Callable[[int, int], None] = True)
         The case.
     progress : bool or callable
         ``True`` shows progress on a terminal; a callable receives ``(step, total)``.
+    controller : callable, optional
+        ``controller(scenario) -> MPCController``: the controller to run (any
+        subclass with the same ``step``, e.g. another outer method). Default: an
+        :class:`~sqpbmpc.MPCController` with ``spec.qp_solver`` and ``spec.options``.
 
     Returns
     -------
@@ -131,7 +147,10 @@ def run_case(spec: CaseSpec, progress: bool | Callable[[int, int], None] = True)
         and for the orbit ``final_radius_error`` and ``final_speed_error``.
     """
     sc = build_scenario(spec)
-    ctl = MPCController(sc.problem, sc.dt, qp_solver=spec.qp_solver, options=spec.options, theta0=sc.theta0)
+    if controller is None:
+        ctl = MPCController(sc.problem, sc.dt, qp_solver=spec.qp_solver, options=spec.options, theta0=sc.theta0)
+    else:
+        ctl = controller(sc)
     prog = _terminal_progress(spec.key) if progress is True else (progress or None)
     stop = None
     if sc.name == "navigation":
@@ -142,7 +161,8 @@ def run_case(spec: CaseSpec, progress: bool | Callable[[int, int], None] = True)
             return bool(np.hypot(*(x[:2] - goal)) < tol)
 
     tic = time.perf_counter()
-    log = simulate_closed_loop(ctl, sc.x0, 0.0, sc.duration, sc.sense, sc.clearance, sc.robot_radius,
+    duration = sc.duration if spec.duration is None else spec.duration
+    log = simulate_closed_loop(ctl, sc.x0, 0.0, duration, sc.sense, sc.clearance, sc.robot_radius,
                                stop=stop, progress=prog)
     wall = time.perf_counter() - tic
     solve = log.column("solve_time")

@@ -1,0 +1,366 @@
+r"""A baseline outside this library: the same MPC step transcribed to CasADi and solved by IPOPT.
+
+The reference problems (:mod:`problems.orbit`, :mod:`problems.navigation`) are
+written again as CasADi expressions (:func:`casadi_model`), from the numbers
+their scenario was built with, and each MPC step is the same
+single-shooting NLP as the SQP's:
+
+.. math::
+
+    \min_{z = (\theta, s)} J(z) \quad\text{s.t.}\quad
+    \theta_{lb} \le \theta \le \theta_{ub},\quad
+    s_{\min} \le s_i \le \Delta,\quad s_i - s_{i+1} \le 0,
+
+with :math:`J` integrated exactly as :mod:`sqpbmpc.simulate` does: interval
+:math:`i` of duration :math:`h_i = s_{i+1} - s_i` (``s_0 = 0``,
+``s_{N+1} = Delta``) in ``K`` RK4 steps of size :math:`h_i / K` on the
+augmented state :math:`(x, q)`, :math:`\dot q = L_i`. CasADi differentiates
+the unrolled integrator (exact gradient and Hessian of the same discrete
+cost), and IPOPT solves the NLP from the same warm start the other methods
+get (:meth:`~sqpbmpc.MPCController.shifted_plan`), primal only.
+
+The NLP is built once per problem and horizon layout (:class:`CasadiStepSolver`)
+and reused at every step with the state and the sensor scan as parameters;
+the navigation scan enters as ``n_rays`` points with a 0/1 mask, so that the
+NLP keeps its size whatever the number of hits. Building takes a second or so
+and is not part of any step's time.
+
+:class:`CasadiController` is a controller with the
+:class:`~sqpbmpc.MPCController` step interface (``step(x, t, env)``), for
+closed loops, comparisons and benchmarks; :func:`solve_mpc_step` solves one
+step on its own. Needs the ``casadi`` extra (``pip install 'sqpbmpc[casadi]'``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from ..exceptions import InvalidArgumentError, SQPBMPCError
+from ..sqp import SQPOptions, SQPResult
+from .methods import OuterMethodController
+
+__all__ = ["casadi_available", "CasadiModel", "casadi_model", "CasadiStepSolver", "CasadiSolution",
+           "CasadiController", "solve_mpc_step"]
+
+
+def casadi_available() -> bool:
+    """Whether CasADi can be imported."""
+    try:
+        import casadi  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _casadi():
+    try:
+        import casadi
+    except ImportError as exc:
+        raise SQPBMPCError("the CasADi baseline needs casadi: pip install 'sqpbmpc[casadi]'") from exc
+    return casadi
+
+
+@dataclass(frozen=True)
+class CasadiModel:
+    """A reference problem's behavior and costs as CasADi expressions.
+
+    Attributes
+    ----------
+    n_state : int
+        State dimension.
+    n_env : int
+        Length of the parameter vector that carries the environment data.
+    rhs : callable
+        ``rhs(x, theta, envp) -> (f, L)``: closed-loop dynamics and running cost (CasADi SX).
+    terminal : callable
+        ``terminal(x, envp) -> Psi``.
+    encode_env : callable
+        ``encode_env(env) -> ndarray (n_env,)``: the numeric parameter for the environment data
+        the problem's own costs receive.
+    """
+
+    n_state: int
+    n_env: int
+    rhs: Callable
+    terminal: Callable
+    encode_env: Callable[[Any], np.ndarray]
+
+
+def casadi_model(scenario) -> CasadiModel:
+    r"""The CasADi form of a reference scenario (``orbit`` or ``navigation``), from its numbers.
+
+    Orbit (spec, section 1): with :math:`\tilde x = p - c`,
+    :math:`\gamma = g_c (r - |\tilde x|)`,
+    :math:`u = g_s (\gamma \tilde x_1 + \omega \tilde x_2, -\omega \tilde x_1 + \gamma \tilde x_2)`,
+    :math:`v = u \cdot h`, :math:`w = h_1 u_2 - h_2 u_1`. Navigation (section 2):
+    :math:`\theta = (v, \omega)`, the scan points weighted by their mask.
+
+    Raises
+    ------
+    InvalidArgumentError
+        For a scenario that is neither.
+    """
+    ca = _casadi()
+    p = scenario.params
+    if scenario.name == "orbit":
+        cx, cy = (float(v) for v in p["center"])
+        r_d, v_d = float(p["r_d"]), float(p["v_d"])
+        rho1, rho2, rho3, rho_r = (float(p[k]) for k in ("rho1", "rho2", "rho3", "rho_r"))
+
+        def rhs(x, th, envp):
+            gs, gc, w_f, r = th[0], th[1], th[2], th[3]
+            d0, d1 = x[0] - cx, x[1] - cy
+            rho = ca.sqrt(d0 * d0 + d1 * d1)
+            gam = gc * (r - rho)
+            u0 = gs * (gam * d0 + w_f * d1)
+            u1 = gs * (-w_f * d0 + gam * d1)
+            c, s = ca.cos(x[2]), ca.sin(x[2])
+            v = u0 * c + u1 * s
+            w = c * u1 - s * u0
+            L = 0.5 * rho1 * (v - v_d) ** 2 + 0.5 * rho2 * w ** 2 + 0.5 * rho_r * (rho - r_d) ** 2
+            return ca.vertcat(v * c, v * s, w), L
+
+        def terminal(x, envp):
+            return 0.5 * rho3 * (ca.sqrt((x[0] - cx) ** 2 + (x[1] - cy) ** 2) - r_d) ** 2
+
+        return CasadiModel(3, 0, rhs, terminal, lambda env: np.zeros(0))
+    if scenario.name == "navigation":
+        v_d = float(p["v_d"])
+        rho1, rho2, rho3, rho4, rho5 = (float(p[f"rho{k}"]) for k in range(1, 6))
+        gx, gy = (float(v) for v in p["goal"])
+        m = int(p["n_rays"])
+
+        def rhs(x, th, envp):
+            v, w = th[0], th[1]
+            bumps = 0
+            for k in range(m):
+                d0 = x[0] - envp[2 * k]
+                d1 = x[1] - envp[2 * k + 1]
+                bumps += envp[2 * m + k] * ca.exp(-rho4 * (d0 * d0 + d1 * d1))
+            L = 0.5 * rho1 * (v - v_d) ** 2 + 0.5 * rho2 * w ** 2 + rho3 * bumps
+            return ca.vertcat(v * ca.cos(x[2]), v * ca.sin(x[2]), w), L
+
+        def terminal(x, envp):
+            return 0.5 * rho5 * ((x[0] - gx) ** 2 + (x[1] - gy) ** 2)
+
+        def encode(env):
+            pts = np.zeros((0, 2)) if env is None else np.asarray(env, dtype=float).reshape(-1, 2)
+            if pts.shape[0] > m:
+                raise InvalidArgumentError(f"the scan has {pts.shape[0]} points; the NLP holds {m}")
+            out = np.zeros(3 * m)
+            out[: 2 * pts.shape[0]] = pts.ravel()
+            out[2 * m: 2 * m + pts.shape[0]] = 1.0
+            return out
+
+        return CasadiModel(3, 3 * m, rhs, terminal, encode)
+    raise InvalidArgumentError(f"no CasADi model for the scenario {scenario.name!r}")
+
+
+@dataclass(frozen=True)
+class CasadiSolution:
+    """What IPOPT returned for one step.
+
+    Attributes
+    ----------
+    z : ndarray
+        The returned point ``(theta, tau - t0)`` (before any projection).
+    fun : float
+        IPOPT's cost at ``z``.
+    success : bool
+        Whether IPOPT reported convergence (``Solve_Succeeded`` or ``Solved_To_Acceptable_Level``).
+    return_status : str
+        IPOPT's status.
+    iterations : int
+        IPOPT iterations.
+    nfev, njev : int
+        IPOPT's cost and gradient evaluations.
+    time : float
+        Wall time of the solve (s).
+    """
+
+    z: np.ndarray
+    fun: float
+    success: bool
+    return_status: str
+    iterations: int
+    nfev: int
+    njev: int
+    time: float
+
+
+class CasadiStepSolver:
+    """The NLP of one MPC step of a reference scenario, built once, solved by IPOPT at every step.
+
+    Parameters
+    ----------
+    scenario : problems.Scenario
+        The scenario (its problem fixes ``N``, ``K``, the horizon and the bounds).
+    min_first_interval : float
+        :math:`s_{\\min}`, the smallest first interval.
+    options : SQPOptions, optional
+        ``tol``, ``max_iter`` and ``max_time`` become IPOPT's ``tol``, ``max_iter`` and
+        ``max_wall_time``.
+    ipopt_options : mapping, optional
+        Further IPOPT options (they override the defaults), e.g.
+        ``{"hessian_approximation": "limited-memory"}``.
+    """
+
+    def __init__(self, scenario, min_first_interval: float = 0.0, options: SQPOptions | None = None,
+                 ipopt_options: Mapping[str, Any] | None = None):
+        ca = _casadi()
+        options = SQPOptions() if options is None else options
+        P = scenario.problem
+        self.problem = P
+        self.model = casadi_model(scenario)
+        lay = P.layout
+        nt, N, n, H, K = lay.n_theta, P.n_switches, lay.size, P.horizon, P.steps_per_interval
+        self.min_first_interval = float(min_first_interval) if N else 0.0
+        z = ca.SX.sym("z", n)
+        x0 = ca.SX.sym("x0", self.model.n_state)
+        envp = ca.SX.sym("env", self.model.n_env)
+        J = self._cost_expr(ca, z, x0, envp)
+        g = z[nt:n - 1] - z[nt + 1:n] if N > 1 else ca.SX(0, 1)
+        par = ca.vertcat(x0, envp)
+        self._cost = ca.Function("J", [z, par], [J])
+        ipopt = {"print_level": 0, "sb": "yes", "tol": float(options.tol), "max_iter": int(options.max_iter)}
+        if math.isfinite(options.max_time):
+            ipopt["max_wall_time"] = float(options.max_time)
+        ipopt.update(dict(ipopt_options or {}))
+        self.ipopt_options = dict(ipopt)
+        tic = time.perf_counter()
+        self._nlp = ca.nlpsol("step", "ipopt", {"x": z, "p": par, "f": J, "g": g},
+                              {"ipopt": ipopt, "print_time": False, "error_on_fail": False})
+        self.build_time = time.perf_counter() - tic
+        self.lbx = np.concatenate((P.params_lower, np.full(N, self.min_first_interval)))
+        self.ubx = np.concatenate((P.params_upper, np.full(N, H)))
+        self.n_g = max(N - 1, 0)
+
+    def _cost_expr(self, ca, z, x0, envp):
+        """The discrete cost of :mod:`sqpbmpc.simulate`, unrolled: same RK4 nodes and weights."""
+        P = self.problem
+        lay = P.layout
+        off = lay.offsets
+        nt, N, H, K = lay.n_theta, P.n_switches, P.horizon, P.steps_per_interval
+        edges = [0] + [z[nt + i] for i in range(N)] + [H]
+        x = x0
+        J = 0
+        for i in range(N + 1):
+            th = z[int(off[i]):int(off[i + 1])]
+            h = (edges[i + 1] - edges[i]) / K
+            for _ in range(K):
+                k1, l1 = self.model.rhs(x, th, envp)
+                k2, l2 = self.model.rhs(x + 0.5 * h * k1, th, envp)
+                k3, l3 = self.model.rhs(x + 0.5 * h * k2, th, envp)
+                k4, l4 = self.model.rhs(x + h * k3, th, envp)
+                x = x + h * (k1 / 6 + k2 / 3 + k3 / 3 + k4 / 6)
+                J = J + h * (l1 / 6 + l2 / 3 + l3 / 3 + l4 / 6)
+        return J + self.model.terminal(x, envp)
+
+    def _par(self, x0, env) -> np.ndarray:
+        return np.concatenate((np.asarray(x0, dtype=float), self.model.encode_env(env)))
+
+    def cost(self, x0, z, env: Any = None) -> float:
+        """The transcribed cost at ``z = (theta, tau - t0)`` (to check it against the problem's)."""
+        return float(self._cost(np.asarray(z, dtype=float), self._par(x0, env)))
+
+    def solve(self, x0, z0, env: Any = None) -> CasadiSolution:
+        """Solve one step from the initial point ``z0 = (theta, tau - t0)``."""
+        tic = time.perf_counter()
+        sol = self._nlp(x0=np.asarray(z0, dtype=float), p=self._par(x0, env), lbx=self.lbx, ubx=self.ubx,
+                        lbg=-np.inf * np.ones(self.n_g), ubg=np.zeros(self.n_g))
+        elapsed = time.perf_counter() - tic
+        st = self._nlp.stats()
+        status = str(st.get("return_status", "unknown"))
+        return CasadiSolution(
+            z=np.asarray(sol["x"], dtype=float).reshape(-1), fun=float(sol["f"]),
+            success=bool(st.get("success", False)) or status in ("Solve_Succeeded", "Solved_To_Acceptable_Level"),
+            return_status=status, iterations=int(st.get("iter_count", 0)),
+            nfev=int(st.get("n_call_nlp_f", 0)), njev=int(st.get("n_call_nlp_grad_f", 0)), time=elapsed)
+
+
+class CasadiController(OuterMethodController):
+    """IPOPT on the CasADi transcription, with the :class:`~sqpbmpc.MPCController` step interface.
+
+    Parameters
+    ----------
+    scenario : problems.Scenario
+        The reference scenario (problem, control period, initial parameters).
+    options : SQPOptions, optional
+        Tolerance and budgets (see :class:`CasadiStepSolver`).
+    min_first_interval : float or None
+        As for :class:`~sqpbmpc.MPCController` (``None``: one control period).
+    ipopt_options : mapping, optional
+        Further IPOPT options.
+    env_filter : callable, optional
+        As for :class:`~sqpbmpc.MPCController`.
+
+    Notes
+    -----
+    Every step warm-starts IPOPT from
+    :meth:`~sqpbmpc.MPCController.shifted_plan`, projects IPOPT's point onto
+    the feasible set (its violation before the projection is reported as
+    ``max_qp_violation``), and evaluates the projected plan with the
+    problem's own simulation and adjoint (one evaluation, part of the step),
+    so that ``fun`` and ``kkt_residual`` are measured as for every other
+    method. ``nfev`` and ``njev`` count IPOPT's evaluations plus that one.
+    """
+
+    method = "casadi-ipopt"
+
+    def __init__(self, scenario, options: SQPOptions | None = None, min_first_interval: float | None = None,
+                 max_iter: int | None = None, max_time: float | None = None,
+                 ipopt_options: Mapping[str, Any] | None = None, env_filter: Callable | None = None):
+        super().__init__(scenario.problem, scenario.dt, options=options, theta0=scenario.theta0,
+                         min_first_interval=min_first_interval, max_iter=max_iter, max_time=max_time,
+                         env_filter=env_filter)
+        self.solver = CasadiStepSolver(scenario, self.min_first_interval, self.options, ipopt_options)
+
+    def solve(self, x, t, theta, tau, env) -> SQPResult:
+        obj = self._objective(x, t, env)
+        z0 = self._start(theta, tau, t)
+        sol = self.solver.solve(x, z0, env)
+        obj.nfev += sol.nfev
+        obj.njev += sol.njev
+        if not np.all(np.isfinite(sol.z)):
+            return self._result(obj, t, z0, None, 6, sol.iterations, f"IPOPT: {sol.return_status}")
+        status = 2 if sol.iterations >= self.options.max_iter else (3 if "Time" in sol.return_status else 5)
+        return self._finish(obj, t, sol.z, status, sol.iterations, f"IPOPT: {sol.return_status}",
+                            own_success=sol.success)
+
+
+def solve_mpc_step(scenario, x0, t0: float, theta0, tau0, env: Any = None, options: SQPOptions | None = None,
+                   min_first_interval: float | None = None,
+                   ipopt_options: Mapping[str, Any] | None = None) -> SQPResult:
+    """Solve one MPC step of a reference scenario with IPOPT (building the NLP for this call).
+
+    Parameters
+    ----------
+    scenario : problems.Scenario
+        The reference scenario.
+    x0, t0 : array_like, float
+        State and start of the horizon.
+    theta0, tau0 : sequence, array_like
+        The initial plan (absolute switch times).
+    env : object, optional
+        Sensor data (the navigation scan).
+    options : SQPOptions, optional
+        Tolerance and budgets.
+    min_first_interval : float or None
+        ``None``: the scenario's control period.
+    ipopt_options : mapping, optional
+        Further IPOPT options.
+
+    Returns
+    -------
+    SQPResult
+        The projected plan, evaluated with the problem's own simulation and adjoint.
+    """
+    ctl = CasadiController(scenario, options=options, min_first_interval=min_first_interval,
+                           ipopt_options=ipopt_options)
+    x = ctl.problem.validate_state(x0)
+    return ctl.solve(x, float(t0), list(theta0), np.asarray(tau0, dtype=float), env)
