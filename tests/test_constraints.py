@@ -1,0 +1,212 @@
+"""Hard constraints: exact linear constraints, constraint gradients, nonlinear constraints in the SQP."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import qpsolvers
+
+import sqpbmpc
+from sqpbmpc import (LinearConstraint, PathConstraint, ProblemDefinitionError, SQPOptions, TerminalConstraint,
+                     dwell_time, linear_constraint, pinned, rate_limit, shared, solve_sqp)
+from sqpbmpc.qp import FeasibleSet
+from problems import navigation_problem
+
+BACKENDS = [b for b in ("osqp", "clarabel") if b in sqpbmpc.available_qp_solvers()] + [
+    b for b in sqpbmpc.available_qp_solvers() if b not in ("osqp", "clarabel")]
+
+
+def nav_with(constraints, env="forest", N=3, **over):
+    sc = navigation_problem(env, N, **over)
+    P0 = sc.problem
+    P = sqpbmpc.SwitchedProblem(P0.behaviors, list(P0.running_costs), P0.terminal_cost, P0.horizon,
+                                params_lower=P0.params_lower, params_upper=P0.params_upper,
+                                steps_per_interval=P0.steps_per_interval, compiled=P0.compiled,
+                                constraints=constraints)
+    return sc, P
+
+
+def start_plan(N):
+    theta = [np.array([1.0, 0.4 * (-1) ** i]) for i in range(N + 1)]
+    return theta, np.linspace(0.4, 2.6, N)
+
+
+def test_feasible_set_projection_is_exact_and_optimal(rng):
+    lb, ub = np.zeros(4), np.ones(4)
+    fs = FeasibleSet(lb, ub, 3, 0.1, 3.0, groups=[np.array([0, 2])], min_lengths=np.array([0.3, 0.5, 0.2, 0.4]))
+    for _ in range(300):
+        z = rng.normal(scale=2.0, size=7)
+        p = fs.project(z)
+        assert fs.contains(p)
+        # Reference: the projection QP solved by quadprog.
+        G = np.zeros((4, 7))
+        G[0, 4] = -1.0
+        G[1, 4], G[1, 5] = 1.0, -1.0
+        G[2, 5], G[2, 6] = 1.0, -1.0
+        G[3, 6] = 1.0
+        h = np.array([-0.3, -0.5, -0.2, 3.0 - 0.4])
+        A = np.zeros((1, 7))
+        A[0, 0], A[0, 2] = 1.0, -1.0
+        ref = qpsolvers.solve_qp(np.eye(7), -z, G, h, A, np.zeros(1), lb=np.r_[lb, np.full(3, -10.0)],
+                                 ub=np.r_[ub, np.full(3, 10.0)], solver="quadprog")
+        np.testing.assert_allclose(p, ref, atol=1e-9)
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_linear_constraints_hold_exactly_at_every_iterate(solver):
+    N = 3
+    cons = [dwell_time(0.4), rate_limit(1, 0.5), shared(0, [1, 2]), pinned(3, 0, 0.8),
+            linear_constraint(np.r_[np.zeros(8), 1.0, 1.0, 0.0][None, :], [2.5])]
+    sc, P = nav_with(cons, N=N)
+    x0 = np.array([1.0, 0.2, 0.0])
+    env = sc.sense(x0)
+    seen = []
+
+    def holds(r):
+        z = r.z
+        th = r.theta
+        s = z[P.layout.n_theta:]
+        gaps = np.diff(np.concatenate(([0.0], s, [P.horizon])))
+        ok = bool(np.all(gaps >= 0.4))
+        ok &= all(abs(th[i][1] - th[i - 1][1]) <= 0.5 for i in range(1, N + 1))
+        ok &= th[1][0] == th[2][0] and th[3][0] == 0.8
+        ok &= bool(s[0] + s[1] <= 2.5)
+        ok &= bool(np.all(np.concatenate(th) >= P.params_lower) and np.all(np.concatenate(th) <= P.params_upper))
+        return ok
+
+    theta0, tau0 = start_plan(N)
+    res = solve_sqp(P, x0, 0.0, theta0, tau0, env, qp_solver=solver,
+                    callback=lambda r: seen.append(holds(r)))
+    assert seen and all(seen), solver
+    assert holds(res) and res.success, res
+
+
+def test_infeasible_constraint_sets_are_rejected():
+    with pytest.raises(ProblemDefinitionError, match="dwell times"):
+        nav_with([dwell_time(1.0)], N=3)  # 4 intervals of 1 s in a 3 s horizon
+    with pytest.raises(ProblemDefinitionError, match="outside its bounds"):
+        nav_with([pinned(0, 0, 2.0)], N=1)
+    with pytest.raises(ProblemDefinitionError, match="infeasible"):
+        # v_0 + v_1 >= 4 with v in [0, 1.5]
+        nav_with([LinearConstraint(np.r_[1.0, 0, 1.0, 0, 0][None, :], [4.0], [np.inf])], N=1)
+    with pytest.raises(ProblemDefinitionError, match="columns"):
+        nav_with([linear_constraint(np.ones((1, 3)), [1.0])], N=1)
+    with pytest.raises(ProblemDefinitionError, match="no index"):
+        nav_with([rate_limit(5, 0.1)], N=1)
+    sc, P = nav_with([dwell_time(0.7)], N=3)  # 2.8 s fits in 3 s, but not with a first interval of 1 s
+    with pytest.raises(ProblemDefinitionError, match="cannot fit"):
+        sqpbmpc.MPCController(P, 1.0)
+
+
+def _fd_jac(P, x0, z, env):
+    J = np.zeros((P.nonlinear_constraints(P.evaluate(x0, 0.0, z, env), env)[0].size, z.size))
+    for j in range(z.size):
+        e = np.zeros_like(z)
+        e[j] = 1e-6
+        hp = P.nonlinear_constraints(P.evaluate(x0, 0.0, z + e, env), env)[0]
+        hm = P.nonlinear_constraints(P.evaluate(x0, 0.0, z - e, env), env)[0]
+        J[:, j] = (hp - hm) / 2e-6
+    return J
+
+
+def clearance(margin):
+    """Path constraint: margin^2 - |p - o_k|^2 <= 0 for every sensed point."""
+    def c(x, th, pts):
+        if pts is None or not len(pts):
+            return np.array([-1.0])
+        return margin**2 - np.sum((x[:2] - pts) ** 2, axis=1)
+
+    def cx(x, th, pts):
+        if pts is None or not len(pts):
+            return np.zeros((1, 3))
+        d = x[:2] - pts
+        return np.column_stack((-2 * d[:, 0], -2 * d[:, 1], np.zeros(len(pts))))
+
+    def cp(x, th, pts):
+        return np.zeros((max(len(pts) if pts is not None else 0, 1), th.size))
+
+    return PathConstraint(c, cx, cp, rho=20.0, name=f"clearance {margin}")
+
+
+@pytest.mark.parametrize("analytic", [True, False])
+def test_constraint_gradients_match_finite_differences(analytic, rng):
+    goal_region = TerminalConstraint(lambda x, e: np.array([np.sum((x[:2] - [4.0, 1.0]) ** 2) - 1.0, x[2] - 1.0]),
+                                     (lambda x, e: np.array([[2 * (x[0] - 4.0), 2 * (x[1] - 1.0), 0.0],
+                                                             [0.0, 0.0, 1.0]])) if analytic else None)
+    path = clearance(0.6)
+    if not analytic:
+        path = PathConstraint(path.fun, rho=path.rho)
+    sc, P = nav_with([goal_region, path], N=2)
+    worst = 0.0
+    for _ in range(5):
+        x0 = np.array([rng.uniform(0.5, 3.0), rng.uniform(-1, 1), rng.uniform(-0.5, 0.5)])
+        env = sc.sense(x0)
+        z = np.r_[rng.uniform([0.2, -1.5], [1.4, 1.5]), rng.uniform([0.2, -1.5], [1.4, 1.5]),
+                  rng.uniform([0.2, -1.5], [1.4, 1.5]), np.sort(rng.uniform(0.1, 2.9, 2))]
+        h, J = P.nonlinear_constraints(P.evaluate(x0, 0.0, z, env), env, jacobian=True)
+        fd = _fd_jac(P, x0, z, env)
+        worst = max(worst, np.max(np.abs(J - fd)) / max(1.0, np.max(np.abs(fd))))
+    assert worst <= 1e-6, worst
+
+
+def wait_then_go(T=2.0):
+    stay = sqpbmpc.Behavior(lambda x, th: np.zeros(1), 0)
+    go = sqpbmpc.Behavior(lambda x, th: np.ones(1), 0)
+    return [stay, go], (lambda x, th, e: 0.5 * x[0] ** 2), (lambda x, e: 0.5 * (x[0] - 1.0) ** 2), T
+
+
+@pytest.mark.parametrize("solver", ["osqp", "clarabel", "daqp"])
+def test_active_terminal_constraint_is_met_at_convergence(solver):
+    """Unconstrained optimum x(T) = sqrt(3) - 1 = 0.732; with x(T) >= 0.9 the optimum is tau = 1.1."""
+    beh, L, Psi, T = wait_then_go()
+    g = TerminalConstraint(lambda x, e: np.array([0.9 - x[0]]), lambda x, e: np.array([[-1.0]]))
+    P = sqpbmpc.SwitchedProblem(beh, L, Psi, T, steps_per_interval=10, constraints=[g])
+    res = solve_sqp(P, [0.0], 0.0, [[], []], [1.8], qp_solver=solver, options=SQPOptions(tol=1e-9))
+    assert res.success, res
+    x_end = res.trajectory.x[-1, 0]
+    assert abs(x_end - 0.9) <= 1e-6 and res.constraint_violation <= 1e-6
+    assert res.tau[0] == pytest.approx(1.1, abs=1e-6)
+
+
+def test_unreachable_terminal_constraint_reports_violation_and_stays_feasible():
+    beh, L, Psi, T = wait_then_go()
+    g = TerminalConstraint(lambda x, e: np.array([3.0 - x[0]]))  # x(T) <= T = 2 < 3: impossible
+    P = sqpbmpc.SwitchedProblem(beh, L, Psi, T, steps_per_interval=10, constraints=[g, dwell_time(0.2)])
+    res = solve_sqp(P, [0.0], 0.0, [[], []], [1.0])
+    assert res.constraint_violation > 0.9 and "violated" in res.message
+    s = res.z[-1]
+    assert 0.2 <= s <= T - 0.2  # the linear constraints still hold exactly
+    # The elastic QP drives as close as it can: x(T) = T - tau_1 at its largest.
+    assert res.trajectory.x[-1, 0] == pytest.approx(T - 0.2, abs=1e-6)
+
+
+def test_mpc_with_dwell_time_and_rates_keeps_constraints():
+    sc, P = nav_with([dwell_time(0.3), rate_limit(1, 0.8)], env="zigzag", N=3)
+    ctl = sqpbmpc.MPCController(P, sc.dt, theta0=sc.theta0)
+    log = sqpbmpc.simulate_closed_loop(ctl, sc.x0, 0.0, 3.0, sc.sense, sc.clearance, sc.robot_radius)
+    for r in log.rows:
+        th = r["plan_theta"]
+        assert r["ok"]
+        assert all(abs(th[i][1] - th[i - 1][1]) <= 0.8 for i in range(1, 4))
+        gaps = np.diff(np.concatenate(([r["t"]], r["tau"], [r["t"] + P.horizon])))
+        assert np.all(gaps >= 0.3 - 1e-12)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env", ["forest", "gap", "zigzag"])
+def test_hard_clearance_keeps_margin(env):
+    margin = 0.45
+    sc, P = nav_with([clearance(margin)], env=env, N=2, rho3=5.0)
+    ctl = sqpbmpc.MPCController(P, sc.dt, theta0=sc.theta0)
+    goal = np.asarray(sc.params["goal"])
+    log = sqpbmpc.simulate_closed_loop(ctl, sc.x0, 0.0, 60.0, sc.sense, sc.clearance, sc.robot_radius,
+                                       stop=lambda t, x: bool(np.hypot(*(x[:2] - goal)) < 0.3))
+    pts_dist = []
+    for r in log.rows:
+        pts = sc.sense(r["x"])
+        if len(pts):
+            pts_dist.append(np.min(np.hypot(*(r["x"][:2] - pts).T)))
+    assert min(pts_dist) >= margin - 1e-3, min(pts_dist)
+    assert not log.collision
