@@ -391,7 +391,7 @@ class QPSubproblem:
             r[nt + k], r[nt + k + 1] = 1.0, -1.0
             rows.append(r)
         self.n_order = len(rows)
-        self.A = np.zeros((0, self.n)) if A is None else np.asarray(A, dtype=float).reshape(-1, self.n)
+        self.A = np.zeros((0, self.n)) if A is None or not self.n else np.asarray(A, dtype=float).reshape(-1, self.n)
         lo = np.zeros(0) if row_lower is None else np.asarray(row_lower, dtype=float)
         hi = np.zeros(0) if row_upper is None else np.asarray(row_upper, dtype=float)
         self.up_rows = np.nonzero(np.isfinite(hi))[0]
