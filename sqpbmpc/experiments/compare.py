@@ -855,14 +855,24 @@ def _headline(summ: list[_ConfigSummary]) -> dict:
 
     Among the configurations that finished every case, those whose cost
     geometric mean is within :data:`EQUAL_COST_RTOL` of the lowest are at
-    equal cost; the fastest of them (shifted geometric mean of the median step
-    time) wins.
+    equal cost. When the reference runs (the QP methods at a tight QP
+    tolerance, which solve the same QPs to the same accuracy) spread wider
+    than that among themselves, the closed loop itself makes costs differ by
+    that much, and every configuration no costlier than the costliest
+    reference run is at equal cost. The fastest configuration at equal cost
+    (shifted geometric mean of the median step time) wins.
     """
     fin = [s for s in summ if s.finished and math.isfinite(s.cost_geomean) and math.isfinite(s.step_median)]
     if not fin:
-        return dict(equal=[], overall=None, backend=None, methods={}, pareto=[], best_gm=math.nan)
+        return dict(equal=[], overall=None, backend=None, methods={}, pareto=[], best_gm=math.nan,
+                    threshold=math.nan, noise=False)
     best_gm = min(s.cost_geomean for s in fin)
-    equal = [s for s in fin if s.cost_geomean <= best_gm * (1.0 + EQUAL_COST_RTOL)]
+    threshold = best_gm * (1.0 + EQUAL_COST_RTOL)
+    ref = [s.cost_geomean for s in fin if s.method in QP_METHODS and QP_PROFILES.get(s.qp_profile) is not None]
+    noise = bool(ref) and max(ref) > threshold
+    if noise:
+        threshold = max(ref)
+    equal = [s for s in fin if s.cost_geomean <= threshold]
     fastest = min(equal, key=lambda s: s.step_median)
     qp = [s for s in equal if s.method in QP_METHODS]
     methods = {}
@@ -872,7 +882,7 @@ def _headline(summ: list[_ConfigSummary]) -> dict:
               if not any((o.step_median <= s.step_median and o.cost_geomean < s.cost_geomean)
                          or (o.step_median < s.step_median and o.cost_geomean <= s.cost_geomean) for o in fin)]
     return dict(equal=equal, overall=fastest, backend=min(qp, key=lambda s: s.step_median) if qp else None,
-                methods=methods, pareto=pareto, best_gm=best_gm)
+                methods=methods, pareto=pareto, best_gm=best_gm, threshold=threshold, noise=noise)
 
 
 def _spread(rows: Sequence[ComparisonRow]) -> float:
@@ -1006,10 +1016,13 @@ def write_report(outdir, rows: Sequence[ComparisonRow], settings: Mapping[str, A
           "`results.csv` in this folder, one row per case and configuration; the step logs are in `logs/`.", ""]
     # Headline
     L += ["## Fastest at equal cost", ""]
-    L += [f"Per problem, among the configurations that finished every case: the cost of a configuration is "
-          "the geometric mean over the cases of its closed-loop cost relative to the best run of the case; "
-          f"configurations within {100 * EQUAL_COST_RTOL:g}% of the lowest are *at equal cost*, and the fastest "
-          "of them wins. Speed is the shifted geometric mean (shift "
+    L += ["Per problem, among the configurations that finished every case. The cost of a configuration is the "
+          "geometric mean over the cases of its closed-loop cost relative to the best run of the case; "
+          f"configurations within {100 * EQUAL_COST_RTOL:g}% of the lowest are *at equal cost*. When the "
+          "reference runs (the SQP at the tight QP tolerance, with every backend: the same QPs solved to the "
+          "same accuracy) spread wider than that among themselves, the closed loop alone moves the cost that "
+          "much, and every configuration no costlier than the costliest reference run is at equal cost. The "
+          "fastest configuration at equal cost wins; speed is the shifted geometric mean (shift "
           f"{1e3 * TIME_SHIFT:g} ms) over the cases of the median MPC step time.", ""]
     for prob, summ in by_problem.items():
         h = _headline(summ)
@@ -1018,9 +1031,14 @@ def write_report(outdir, rows: Sequence[ComparisonRow], settings: Mapping[str, A
         if o is None:
             L.append("  - no configuration finished every case.")
             continue
+        rule = (f"no costlier than the costliest reference run, {_f(h['threshold'], '.4f')} x the best: the "
+                "reference runs spread wider than "
+                f"{100 * EQUAL_COST_RTOL:g}%" if h["noise"] else
+                f"within {100 * EQUAL_COST_RTOL:g}% of the lowest cost, {_f(h['best_gm'], '.4f')} x the best")
+        L.append(f"  - equal cost here means {rule}; {len(h['equal'])} of {len(summ)} configurations are at "
+                 "equal cost.")
         L.append(f"  - fastest at equal cost: **{o.config}**, {_ms(o.step_median)} ms per MPC step, cost "
-                 f"{_f(o.cost_geomean, '.4f')} x the best (lowest of all: {_f(h['best_gm'], '.4f')}); "
-                 f"{len(h['equal'])} configurations are at equal cost.")
+                 f"{_f(o.cost_geomean, '.4f')} x the best.")
         b = h["backend"]
         L.append("  - fastest QP backend at equal cost: " + (
             f"**{b.qp_solver}** (QP tolerance `{b.qp_profile}`), {_ms(b.step_median)} ms per step of which "
@@ -1033,10 +1051,9 @@ def write_report(outdir, rows: Sequence[ComparisonRow], settings: Mapping[str, A
                              for s in h["pareto"]) + ".")
         sp = _spread([r for r in rows if r.problem == prob])
         if math.isfinite(sp) and sp > 1.0 + EQUAL_COST_RTOL:
-            L.append(f"  - The SQP runs at a tight QP tolerance differ among themselves by up to {sp:.2f}x in "
-                     "closed-loop cost on one case: the problem is non-convex and the closed loop amplifies "
-                     "rounding-level differences into different local optima, so cost differences of this "
-                     "size on this problem are not the method's.")
+            L.append(f"  - On one case the reference runs differ among themselves by {sp:.2f}x in closed-loop "
+                     "cost: the problem is non-convex, and the closed loop turns rounding-level differences "
+                     "into different local optima (passing an obstacle on one side or the other).")
     L.append("")
     # Per problem tables
     for prob, summ in by_problem.items():
