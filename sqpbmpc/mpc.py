@@ -213,8 +213,8 @@ class MPCController:
             raise InvalidArgumentError(f"env_filter must be callable, got {type(env_filter).__name__}")
         self.env_filter = env_filter
         lb, ub = problem.params_lower, problem.params_upper
-        mid = np.where(np.isfinite(lb) & np.isfinite(ub), 0.5 * (lb + ub),
-                       np.clip(0.0, lb, ub))
+        both = np.isfinite(lb) & np.isfinite(ub)
+        mid = np.where(both, 0.5 * (np.where(both, lb, 0.0) + np.where(both, ub, 0.0)), np.clip(0.0, lb, ub))
         start = mid if theta0 is None else np.clip(problem.validate_theta(theta0), lb, ub)
         self._theta_init = problem.layout.unpack_theta(start)
         self.warm_hessian = bool(warm_hessian)
