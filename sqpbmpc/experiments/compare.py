@@ -146,11 +146,7 @@ class CompareTask:
     @property
     def backend(self) -> str:
         """The backend's name (a callable's ``__name__``), ``"-"`` without QPs."""
-        if self.qp_solver is None:
-            return NO_QP
-        if isinstance(self.qp_solver, str):
-            return self.qp_solver
-        return getattr(self.qp_solver, "__name__", type(self.qp_solver).__name__)
+        return _backend_name(self.qp_solver)
 
     @property
     def key(self) -> tuple[str, str, str, str]:
@@ -167,6 +163,14 @@ class CompareTask:
         if self.method in QP_METHODS:
             return self.options.replace(qp_tol=QP_PROFILES[self.qp_profile], qp_fallbacks=())
         return self.options
+
+
+def _backend_name(qp_solver: Any) -> str:
+    if qp_solver is None:
+        return NO_QP
+    if isinstance(qp_solver, str):
+        return qp_solver
+    return getattr(qp_solver, "__name__", type(qp_solver).__name__)
 
 
 def _config(method: str, backend: str, profile: str) -> str:
@@ -252,8 +256,7 @@ def comparison_tasks(cases: Sequence[CompareCase], qp_solvers: Sequence[Any] | N
     for p in profiles:
         if p not in QP_PROFILES:
             raise InvalidArgumentError(f"unknown QP profile {p!r}; choose from {', '.join(QP_PROFILES)}")
-    names = [CompareTask(cases[0] if cases else CompareCase("orbit"), "sqp", b).backend for b in backends]
-    dup = [n for n, c in Counter(names).items() if c > 1]
+    dup = [n for n, c in Counter(_backend_name(b) for b in backends).items() if c > 1]
     if dup:
         raise InvalidArgumentError(f"QP backend named twice: {', '.join(dup)}")
     tasks = []
