@@ -52,7 +52,7 @@ from ..qp import available_qp_solvers, resolve_backend, tolerance_options
 from ..sqp import SQPOptions
 from .io import atomic_savefig, atomic_write_csv, atomic_write_text
 from .methods import METHODS, QP_METHODS, make_controller
-from .runner import DEFAULT_MPC_OPTIONS, ENV_NAMES, CaseSpec, run_case
+from .runner import DEFAULT_MPC_OPTIONS, ENV_NAMES, PROBLEMS, CaseSpec, run_case
 
 __all__ = ["CompareCase", "CompareTask", "ComparisonRow", "ComparisonResult", "TaskOutcome", "ResultsSchemaError",
            "RESULT_COLUMNS", "QP_PROFILES", "TIME_SHIFT", "EQUAL_COST_RTOL", "QUICK_DURATION", "comparison_cases",
@@ -992,8 +992,9 @@ def _figures(outdir: Path, by_problem: dict, rows: Sequence[ComparisonRow]) -> d
             vals.append(float(np.median(v)) if v else np.nan)
         ax.bar(np.arange(len(case_ids)) + (j - (len(methods) - 1) / 2) * width, vals, width, label=m)
     ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_yscale("log")
     ax.set_xticks(np.arange(len(case_ids)), case_ids, rotation=35, ha="right", fontsize=7)
-    ax.set_ylabel("closed-loop cost / best on the case")
+    ax.set_ylabel("closed-loop cost / best on the case (log scale)")
     ax.set_title("Closed-loop cost by method (median over a method's configurations)", fontsize=9)
     ax.legend(fontsize=7)
     figs["cost"] = "cost_by_method.png"
@@ -1010,7 +1011,7 @@ def write_report(outdir, rows: Sequence[ComparisonRow], settings: Mapping[str, A
     outdir = Path(outdir)
     rows = list(rows)
     by_problem: dict[str, list[_ConfigSummary]] = {}
-    for prob in dict.fromkeys(r.problem for r in rows):
+    for prob in sorted({r.problem for r in rows}, key=lambda p: (PROBLEMS.index(p) if p in PROBLEMS else 99, p)):
         by_problem[prob] = _summaries([r for r in rows if r.problem == prob])
     figs = _figures(outdir, by_problem, rows) if rows else {}
     opt: SQPOptions = settings.get("options", DEFAULT_MPC_OPTIONS)
