@@ -264,8 +264,7 @@ def test_process_pool_and_a_killed_run_resume(tmp_path):
 @pytest.mark.parametrize("method", [m for m in METHODS if m != "casadi-ipopt"])
 def test_every_method_plugs_into_the_controller_step(method):
     sc = orbit_problem(2)
-    ctl = make_controller(method, sc, "osqp", SQPOptions.for_mpc(max_iter=10) if hasattr(SQPOptions, "for_mpc")
-                          else SQPOptions(max_iter=10))
+    ctl = make_controller(method, sc, "osqp", SQPOptions.for_mpc(max_iter=10))
     x, t = sc.x0, 0.0
     costs = []
     for _ in range(3):
