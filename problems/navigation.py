@@ -31,14 +31,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sqpbmpc import CompiledModel, InvalidArgumentError, RunningCost, SwitchedProblem, TerminalCost
+from sqpbmpc import CompiledModel, InvalidArgumentError, PathConstraint, RunningCost, SwitchedProblem, TerminalCost
 from sqpbmpc.behaviors import constant_velocity_arc
 from sqpbmpc.compiled import use_compiled
 
 from .common import Scenario, settings
 
 __all__ = ["Environment", "ENVIRONMENTS", "navigation_problem", "navigation_model", "NAVIGATION_DEFAULTS",
-           "range_scan", "clean_scan"]
+           "range_scan", "clean_scan", "scan_segments", "clearance_constraint"]
 
 #: Defaults of ``spec/problems.md``, section 2.
 NAVIGATION_DEFAULTS = dict(
@@ -393,3 +393,68 @@ def navigation_problem(env: str | Environment = "forest", n_switches: int = 2, c
         params={**p, "env": env.name, "goal": tuple(env.goal)},
         env_filter=clean_scan,
     )
+
+
+def scan_segments(points: np.ndarray, join: float = 0.8) -> tuple[np.ndarray, np.ndarray]:
+    """The obstacle surface seen by a scan: its points, and segments joining neighbours.
+
+    Consecutive hit points (in ray order, wrapping around) closer than ``join``
+    are taken to lie on the same surface and joined by a segment; every point is
+    also kept as a segment of length zero. A gap wider than ``join`` between two
+    hits stays open, so the 1.2 m gap of the ``gap`` environment is not closed.
+
+    Returns
+    -------
+    a, b : ndarray, shape (k, 2)
+        Segment end points.
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(pts) < 2:
+        return pts, pts
+    nxt = np.roll(pts, -1, axis=0)
+    near = np.hypot(*(nxt - pts).T) < join
+    return np.vstack((pts, pts[near])), np.vstack((pts, nxt[near]))
+
+
+def clearance_constraint(margin: float, join: float = 0.8, rho: float = 200.0) -> PathConstraint:
+    r"""Hard clearance from the sensed obstacle surface along the whole plan.
+
+    At every grid node, :math:`c_k = m^2 - \operatorname{dist}(p, \sigma_k)^2 \le 0` for every
+    segment :math:`\sigma_k` of :func:`scan_segments` (``env`` is the scan), KS-aggregated
+    (see :mod:`sqpbmpc.constraints`). The squared distance to a segment is
+    continuously differentiable, with gradient :math:`2 (p - q)` for the nearest point :math:`q`.
+
+    Parameters
+    ----------
+    margin : float
+        Required clearance :math:`m` between the robot's centre and the sensed surface.
+    join : float
+        Largest spacing of neighbouring hits that are joined into a segment.
+    rho : float
+        KS sharpness (1/m^2).
+    """
+
+    def nearest(x, pts):
+        a, b = scan_segments(pts, join)
+        ab = b - a
+        L2 = np.einsum("ij,ij->i", ab, ab)
+        t = np.where(L2 > 0, np.einsum("ij,ij->i", x[:2] - a, ab) / np.where(L2 > 0, L2, 1.0), 0.0)
+        return a + np.clip(t, 0.0, 1.0)[:, None] * ab
+
+    def c(x, theta, pts):
+        if pts is None or not len(pts):
+            return np.array([-margin**2])
+        d = x[:2] - nearest(x, pts)
+        return margin**2 - np.einsum("ij,ij->i", d, d)
+
+    def c_x(x, theta, pts):
+        if pts is None or not len(pts):
+            return np.zeros((1, x.shape[0]))
+        d = x[:2] - nearest(x, pts)
+        return np.column_stack((-2.0 * d, np.zeros((len(d), x.shape[0] - 2))))
+
+    def c_theta(x, theta, pts):
+        n = 1 if pts is None or not len(pts) else len(scan_segments(pts, join)[0])
+        return np.zeros((n, theta.shape[0]))
+
+    return PathConstraint(c, c_x, c_theta, rho=rho, name=f"clearance {margin:g} m")

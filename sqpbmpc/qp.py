@@ -359,8 +359,9 @@ class QPSubproblem:
         h(z) + \nabla h(z)\, d \le v,\ v \ge 0 & \text{(nonlinear, elastic)}
         \end{cases}
 
-    The elastic form is always feasible; :math:`\epsilon` (tiny) keeps the QP
-    strictly convex for backends that need it.
+    The elastic form is always feasible; :math:`\epsilon` (``1e-6`` times the
+    largest diagonal entry of :math:`B`) keeps the QP strictly convex for
+    backends that need it.
 
     Parameters
     ----------
@@ -413,7 +414,7 @@ class QPSubproblem:
         self.A_eq = np.array(eq, dtype=float).reshape(len(eq), nx) if eq else None
         self.b_eq = np.zeros(len(eq)) if eq else None
         self.gaps_mid = feasible.gaps[1:N] if N > 1 else np.zeros(0)
-        self.eps = 1e-8
+        self.eps = 1e-6
 
     def rhs(self, z: np.ndarray, h_nl=None, J_nl=None):
         """``G``, ``h``, ``lb`` and ``ub`` of the QP at the iterate ``z``."""
@@ -458,7 +459,8 @@ class QPSubproblem:
         if self.m:
             P = np.zeros((self.n + self.m,) * 2)
             P[: self.n, : self.n] = B
-            P[self.n:, self.n:] = self.eps * np.eye(self.m)
+            # A little curvature on the slacks keeps the QP strictly convex (and well conditioned).
+            P[self.n:, self.n:] = self.eps * max(1.0, float(np.max(np.diag(B)))) * np.eye(self.m)
             q = np.concatenate((g, np.full(self.m, penalty)))
         else:
             P, q = B, g

@@ -517,6 +517,13 @@ def solve_sqp(
         if accepted is None and time.perf_counter() - t_start >= options.max_time:
             status = 3  # a QP call or the line search ran out of time: no further attempt
             break
+        if accepted is None and nonlinear and np.max(h, initial=0.0) > options.constraint_tol:
+            # Feasibility restoration: a step that only reduces the linearized violation,
+            # accepted on any sufficient decrease of the violation itself.
+            accepted = _restoration(qp, bfgs.B, z, h, Jh, chain, qp_opts, cnt, viol_tol, project, admissible,
+                                    has_rows, evaluate, lambda e: constraints_at(e, False)[0], options, t_start)
+            if accepted is not None:
+                cnt.fallbacks.append("restoration")
         if accepted is None:
             if has_rows or nonlinear:
                 status = 5  # no safe first-order fallback exists with general constraints
@@ -557,7 +564,8 @@ def solve_sqp(
         if np.max(np.abs(step)) <= options.step_tol:
             status = 1
             break
-        if options.ftol > 0.0 and f_old - merit(ev, h) <= options.ftol * max(1.0, abs(ev.fun)):
+        if (options.ftol > 0.0 and f_old - merit(ev, h) <= options.ftol * max(1.0, abs(ev.fun))
+                and np.max(h, initial=0.0) <= options.constraint_tol):
             status = 7
             break
     else:
@@ -568,6 +576,24 @@ def solve_sqp(
     if nonlinear and np.max(h, initial=0.0) > options.constraint_tol:
         notes.append(f"nonlinear constraints violated by {float(np.max(h)):.3g}")
     return result(z, ev, status, nit, "; ".join(notes))
+
+
+def _restoration(qp, B, z, h, Jh, chain, qp_opts, cnt, viol_tol, project, admissible, has_rows, evaluate,
+                 constraint_values, options, t_start):
+    """A step on the constraint violation alone (cost ignored), or None."""
+    step = _qp_step(qp, B, np.zeros(z.size), z, chain, qp_opts, cnt, viol_tol, t_start + options.max_time,
+                    h, Jh, 1.0)
+    if step is None:
+        return None
+    d = project(z + step.d) - z
+    if has_rows and not admissible(z + d):
+        d = _pull_back(z, d, project, admissible)
+    v0 = float(np.sum(np.maximum(h, 0.0)))
+    slope = -(v0 - float(np.sum(np.maximum(h + Jh @ d, 0.0))))
+    if not slope < 0.0:
+        return None
+    return _line_search(evaluate, project, admissible, z, v0, slope, d, options, t_start, constraint_values,
+                        lambda e, hv: float(np.sum(np.maximum(hv, 0.0))))
 
 
 def _pull_back(z, d, project, admissible):

@@ -13,6 +13,7 @@ from sqpbmpc import (LinearConstraint, PathConstraint, ProblemDefinitionError, S
                      dwell_time, linear_constraint, pinned, rate_limit, shared, solve_sqp)
 from sqpbmpc.qp import FeasibleSet
 from problems import navigation_problem
+from problems.navigation import clearance_constraint
 
 BACKENDS = [b for b in ("osqp", "clarabel") if b in sqpbmpc.available_qp_solvers()] + [
     b for b in sqpbmpc.available_qp_solvers() if b not in ("osqp", "clarabel")]
@@ -198,7 +199,7 @@ def test_mpc_with_dwell_time_and_rates_keeps_constraints():
 @pytest.mark.parametrize("env", ["forest", "gap", "zigzag"])
 def test_hard_clearance_keeps_margin(env):
     margin = 0.45
-    sc, P = nav_with([clearance(margin)], env=env, N=2, rho3=5.0)
+    sc, P = nav_with([clearance_constraint(margin)], env=env, N=2, rho3=5.0)
     ctl = sqpbmpc.MPCController(P, sc.dt, theta0=sc.theta0)
     goal = np.asarray(sc.params["goal"])
     log = sqpbmpc.simulate_closed_loop(ctl, sc.x0, 0.0, 60.0, sc.sense, sc.clearance, sc.robot_radius,
