@@ -182,8 +182,10 @@ def clean_scan(scan) -> tuple[np.ndarray, str]:
       repelled from twice as strongly.
 
     ``None`` and an empty array are the empty scan (no obstacle in range).
-    A clean scan (finite, distinct points) comes back with the same values in
-    the same order, so it gives exactly the same costs.
+    The remaining points keep their order (the ray order that
+    :func:`scan_segments` relies on), and a clean scan (finite, distinct
+    points) comes back with the same values in the same order, so it gives
+    exactly the same costs.
 
     Parameters
     ----------
