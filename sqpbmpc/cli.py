@@ -95,6 +95,7 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--qp-solver", default=DEFAULT_QP_SOLVER, help="backend of the MPC-step comparisons")
     bench.add_argument("--no-casadi", action="store_true", help="skip the CasADi + IPOPT comparison")
     bench.add_argument("--out", default=None, help="also write the table (markdown) and figures (JSON) here")
+    bench.add_argument("--force", action="store_true", help="overwrite an earlier bench.json in --out")
     return p
 
 
@@ -159,6 +160,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .qp import resolve_backend
 
             resolve_backend(args.qp_solver)  # fail at once, not after minutes of benchmarks
+            if args.out:  # and refuse to overwrite earlier figures before running, not after
+                from .experiments.io import prepare_output_dir
+
+                prepare_output_dir(args.out, force=args.force, marker="bench.json")
             rep = run_benchmarks(quick=args.quick, qp_solver=args.qp_solver, echo=_echo,
                                  casadi=not args.no_casadi)
             print(rep.text, end="")
