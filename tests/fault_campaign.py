@@ -807,12 +807,13 @@ def interrupted_mid_write() -> Record:
 
 
 def no_overwrite_unasked() -> Record:
-    rec = Record("results-not-overwritten", "Output files", "sqpbmpc run / reproduce into a folder that holds "
-                 "earlier results, without --force", "refused (exit status 2, one line); the results untouched")
+    rec = Record("results-not-overwritten", "Output files", "sqpbmpc run / reproduce / bench into a folder that "
+                 "holds earlier results, without --force", "refused (exit status 2, one line); the results untouched")
     with tempfile.TemporaryDirectory() as d:
         for argv, marker in [(["run", "orbit", "--out", d], "summary.json"),
                              (["run", "navigation", "--switches", "1", "--out", d], "summary.json"),
-                             (["reproduce", "--quick", "--out", d], "report.md")]:
+                             (["reproduce", "--quick", "--out", d], "report.md"),
+                             (["bench", "--quick", "--out", d], "bench.json")]:
             rec.tries += 1
             path = Path(d) / marker
             path.write_text("earlier results\n")

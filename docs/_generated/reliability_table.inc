@@ -285,13 +285,13 @@
      - the error propagates; the earlier file is intact and the temporary file removed
      - survived
    * - Output files
-     - sqpbmpc run / reproduce into a folder that holds earlier results, without --force (``results-not-overwritten``)
-     - 3
+     - sqpbmpc run / reproduce / bench into a folder that holds earlier results, without --force (``results-not-overwritten``)
+     - 4
      - 0
      - 0
-     - 3
+     - 4
      - -
      - refused (exit status 2, one line); the results untouched
      - survived
 
-31 faults and bad inputs, 326 tries in all; 31 of 31 survived.
+31 faults and bad inputs, 327 tries in all; 31 of 31 survived.
