@@ -90,6 +90,13 @@ def _parser() -> argparse.ArgumentParser:
                       help="run on a Dask cluster (e.g. tcp://host:8786) instead of local processes")
     cmp_.add_argument("--retry-failed", action="store_true", help="run again the runs recorded as failed")
     cmp_.add_argument("--force", action="store_true", help="start over: forget the results in --out")
+    exp = sub.add_parser("experiment", help="run an experiment and write its report")
+    exp.add_argument("name", choices=["constrained"], help="which experiment")
+    exp.add_argument("--out", default="constrained", help="output folder (default ./constrained)")
+    exp.add_argument("--quick", action="store_true", help="the short version")
+    exp.add_argument("--qp-solver", default=DEFAULT_QP_SOLVER, help="QP backend of every MPC step")
+    exp.add_argument("--force", action="store_true", help="overwrite an earlier report in --out")
+
     bench = sub.add_parser("bench", help="print the performance table and the targets")
     bench.add_argument("--quick", action="store_true", help="fewer repeats and shorter runs")
     bench.add_argument("--qp-solver", default=DEFAULT_QP_SOLVER, help="backend of the MPC-step comparisons")
@@ -154,6 +161,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             failed = sum(1 for r in res.rows if not r.ok)
             print(f"wrote {args.out}/report.md and results.csv ({len(res.rows)} runs: {res.ran} now, "
                   f"{res.skipped} resumed; {failed} failed)")
+            return 0
+        if args.command == "experiment":
+            from .experiments.constrained import run_constrained
+            from .qp import resolve_backend
+
+            resolve_backend(args.qp_solver)
+            rows = run_constrained(args.out, quick=args.quick, qp_solver=args.qp_solver, force=args.force,
+                                   echo=_echo)
+            print(f"wrote {args.out}/report.md and results.csv ({len(rows)} closed loops)")
             return 0
         if args.command == "bench":
             from .bench import run_benchmarks

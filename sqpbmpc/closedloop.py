@@ -180,6 +180,7 @@ def simulate_closed_loop(controller: MPCController, x0, t0: float, duration: flo
             kkt_residual=res.kkt_residual if res is not None else np.inf,
             qp_violation=res.max_qp_violation if res is not None else 0.0,
             qp_failures=res.qp_failures if res is not None else 0,
+            constraint_violation=res.constraint_violation if res is not None else 0.0,
             plan_violation=viol, clearance=clr, message=step.message,
         ))
         if keep_plans and res is not None and res.trajectory is not None:

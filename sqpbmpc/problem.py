@@ -529,6 +529,19 @@ class SwitchedProblem:
         """The problem's label."""
         return self._name
 
+    def with_constraints(self, *constraints) -> "SwitchedProblem":
+        """A copy of this problem with further constraints (the problem itself is immutable).
+
+        Raises
+        ------
+        ProblemDefinitionError
+            If the combined constraints are malformed or cannot be met.
+        """
+        return SwitchedProblem(self._behaviors, list(self._running), self._terminal, self._horizon,
+                               switch_cost=list(self._switch) or None, params_lower=self._lb,
+                               params_upper=self._ub, steps_per_interval=self._K, name=self._name,
+                               compiled=self._compiled, constraints=self._constraint_list + tuple(constraints))
+
     @property
     def constraints(self) -> ConstraintSet:
         """The problem's constraints, sorted by how they are enforced."""

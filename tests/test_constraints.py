@@ -211,3 +211,20 @@ def test_hard_clearance_keeps_margin(env):
             pts_dist.append(np.min(np.hypot(*(r["x"][:2] - pts).T)))
     assert min(pts_dist) >= margin - 1e-3, min(pts_dist)
     assert not log.collision
+
+
+@pytest.mark.parametrize("problem", ["orbit", "navigation"])
+def test_experiment_variants_build_and_keep_their_linear_constraints(problem):
+    from sqpbmpc.experiments.constrained import variants
+    from problems import orbit_problem
+
+    for var in variants(problem):
+        sc = orbit_problem(2, **var.overrides) if problem == "orbit" else navigation_problem("forest", 2,
+                                                                                             **var.overrides)
+        P = sc.problem.with_constraints(*var.build(sc))
+        ctl = sqpbmpc.MPCController(P, sc.dt, theta0=sc.theta0)
+        log = sqpbmpc.simulate_closed_loop(ctl, sc.x0, 0.0, 0.3, sc.sense, sc.clearance, sc.robot_radius)
+        for r in log.rows:
+            assert r["ok"] and ctl.plan_is_valid(r["t"], r["plan_theta"], r["tau"]), (var.name, r["message"])
+            z = np.concatenate((np.concatenate(r["plan_theta"]), r["tau"] - r["t"]))
+            assert P.constraints.row_violation(z) <= 1e-12, var.name
