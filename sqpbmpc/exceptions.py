@@ -2,7 +2,17 @@
 
 Every error the library raises derives from :class:`SQPBMPCError`; each
 subclass also derives from the built-in exception it resembles, so callers can
-catch either the library root or the familiar built-in.
+catch either the library root or the familiar built-in. Foreign errors are
+chained (``raise ... from exc``).
+
+Inputs are validated where they enter the library (problem construction,
+:class:`~sqpbmpc.SQPOptions`, :func:`~sqpbmpc.solve_sqp`,
+:class:`~sqpbmpc.MPCController` and its ``step``, the closed loop, the
+reference problems' settings, the command line), so a bad input is one of
+these errors with a message, never a raw NumPy or Python error from deep
+inside. Faults at run time (a failing QP backend, a non-finite simulation) are
+recovered by the SQP and the controller and reported in their results; see
+the Reliability page of the documentation.
 """
 
 from __future__ import annotations
@@ -32,6 +42,15 @@ class InvalidArgumentError(SQPBMPCError, ValueError):
 class SimulationError(SQPBMPCError, FloatingPointError):
     """The forward simulation produced a non-finite state or cost.
 
+    Also raised for an :class:`ArithmeticError` (``OverflowError`` of Python
+    floats, ``math.exp``, ...) raised by a behavior or a running cost during
+    the simulation or the adjoint sweep. Inside :func:`~sqpbmpc.solve_sqp` it
+    rejects a trial point (or ends the solve with status 6 at the start), and
+    :meth:`MPCController.step <sqpbmpc.MPCController.step>` recovers from it;
+    it reaches the caller from :meth:`~sqpbmpc.SwitchedProblem.cost` and its
+    siblings, and from :func:`~sqpbmpc.simulate_closed_loop` when the true
+    plant itself becomes non-finite.
+
     Attributes
     ----------
     interval : int
@@ -47,7 +66,14 @@ class SimulationError(SQPBMPCError, FloatingPointError):
 
 
 class QPSolverError(SQPBMPCError, RuntimeError):
-    """A QP backend failed (raised, reported no solution, or returned non-finite values)."""
+    """A QP backend failed (raised, reported no solution, or returned non-finite values).
+
+    The SQP recovers every backend failure itself (the fallback backends, then a
+    projected-gradient step) and counts it in :attr:`SQPResult.qp_failures
+    <sqpbmpc.SQPResult.qp_failures>`, so it does not raise this; it is the error
+    for code that needs a QP solution and has no such recovery (a callable
+    backend may raise it too).
+    """
 
 
 class UnknownSolverError(SQPBMPCError, ValueError):

@@ -238,10 +238,17 @@ class MPCController:
 
     # ----------------------------------------------------------------- shift
     def initial_plan(self, t: float) -> tuple[list, np.ndarray]:
-        """The cold-start plan at ``t``: initial parameters, switch times evenly spaced."""
-        N, H = self.problem.n_switches, self.problem.horizon
-        tau = np.maximum(t + H * np.arange(1, N + 1) / (N + 1), t + self.min_first_interval)
-        return [th.copy() for th in self._theta_init], np.minimum(tau, t + H)
+        """The cold-start plan at ``t``: initial parameters, switch times evenly spaced.
+
+        Projected onto the simple constraints (bounds, shared parameters,
+        ordering, the first-interval minimum and dwell times), so that it is a
+        feasible plan to hold even before the first successful step.
+        """
+        P = self.problem
+        lay = P.layout
+        s = P.horizon * np.arange(1, P.n_switches + 1) / (P.n_switches + 1)
+        z = self._feasible.project(np.concatenate((lay.pack_theta(self._theta_init), s)))
+        return lay.unpack_theta(z), t + z[lay.n_theta:]
 
     def shifted_plan(self, t: float) -> tuple[list, np.ndarray, np.ndarray | None]:
         """The previous plan moved to a horizon starting at ``t``, and the matching Hessian.

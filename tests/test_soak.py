@@ -7,6 +7,11 @@ a QP backend that fails at random in every way the fault campaign knows, and
 now and then a time budget below one iteration. The run must have no crash,
 no infeasible plan, no growth of memory and no growth of the time per step.
 
+The random schedule (scenes, noise, faults) restarts from the same seed at
+every quarter of the run, while the controller carries on: the first and the
+last quarter do the same work, so a difference in their CPU time per step is
+growth, not a harder scene.
+
 Run with ``python -m pytest -m slow tests/test_soak.py -s`` (about a minute);
 ``-s`` shows the figures.
 """
@@ -85,7 +90,8 @@ def _rss_bytes() -> int:
 
 @pytest.mark.slow
 def test_soak_thousands_of_faulty_steps():
-    rng = np.random.default_rng(20261212)
+    seed = 20261212
+    rng = np.random.default_rng(seed)
     sc = navigation_problem("forest", 2)
     backend = RandomlyFailing(rng)
     options = SQPOptions.for_mpc(max_iter=15)
@@ -98,6 +104,8 @@ def test_soak_thousands_of_faulty_steps():
     statuses: Counter = Counter()
     faults: Counter = Counter()
     times = np.empty(STEPS)
+    cpu = np.empty(STEPS)
+    q = STEPS // 4
     t = 0.0
     env = x = None
     age = 0
@@ -105,6 +113,9 @@ def test_soak_thousands_of_faulty_steps():
     tracemalloc.start()
     try:
         for k in range(STEPS):
+            if k % q == 0:  # the same schedule in every quarter
+                rng = backend.rng = np.random.default_rng(seed)
+                env = None
             if env is None or age >= 150 or np.hypot(*(x[:2] - goal)) < 0.3 or env.clearance(x) < 0.2:
                 env, x, age = _scene(rng), _start(rng), 0
                 scenes += 1
@@ -113,13 +124,14 @@ def test_soak_thousands_of_faulty_steps():
             if squeeze:
                 ctl.options = options.replace(max_time=1e-9)
                 tiny += 1
-            tic = time.perf_counter()
+            tic, tic_cpu = time.perf_counter(), time.process_time()
             try:
                 st = ctl.step(x, t, scan)
             except Exception as exc:  # counted: the assertion below shows them
                 crashes.append(f"step {k}: {type(exc).__name__}: {exc}")
                 st = None
             times[k] = time.perf_counter() - tic
+            cpu[k] = time.process_time() - tic_cpu
             ctl.options = options
             if st is not None:
                 statuses[st.status] += 1
@@ -137,13 +149,15 @@ def test_soak_thousands_of_faulty_steps():
         rss1 = _rss_bytes()
     finally:
         tracemalloc.stop()
-    q = STEPS // 4
-    first, last = float(np.median(times[WARMUP:WARMUP + q])), float(np.median(times[-q:]))
+    first, last = float(np.median(cpu[:q])), float(np.median(cpu[-q:]))
     print(f"\nsoak: {STEPS} steps, {scenes} scenes, {sum(backend.injected.values())} injected QP failures "
           f"{dict(backend.injected)}, {tiny} tiny budgets\n  statuses {dict(statuses)}\n  faults {dict(faults)}\n"
           f"  crashes {len(crashes)}, infeasible plans {bad_plans}\n"
-          f"  time per step: median {1e3 * np.median(times):.2f} ms, first quartile (after warm-up) "
-          f"{1e3 * first:.2f} ms, last quartile {1e3 * last:.2f} ms, max {1e3 * times.max():.1f} ms\n"
+          f"  wall time per step: median {1e3 * np.median(times):.2f} ms, first quarter "
+          f"{1e3 * np.median(times[:q]):.2f} ms, last quarter {1e3 * np.median(times[-q:]):.2f} ms, "
+          f"max {1e3 * times.max():.1f} ms\n"
+          f"  CPU time per step (the same schedule in both): first quarter {1e3 * first:.2f} ms, "
+          f"last quarter {1e3 * last:.2f} ms\n"
           f"  traced memory after warm-up {mem0 / 1e6:.2f} MB, at the end {mem1 / 1e6:.2f} MB "
           f"(growth {(mem1 - mem0) / 1e3:.1f} kB, peak {peak / 1e6:.2f} MB); RSS growth {(rss1 - rss0) / 1e6:.1f} MB")
     assert not crashes, crashes[:5]
@@ -156,4 +170,4 @@ def test_soak_thousands_of_faulty_steps():
     assert statuses["held"] <= faults["sensor-rejected"] + faults["simulation"] + faults["sqp-error"]
     assert mem1 - mem0 < 1_000_000, (mem0, mem1)  # no Python-level leak (a step allocates far more)
     assert rss1 - rss0 < 50_000_000, (rss0, rss1)
-    assert last <= 1.5 * first + 1e-3, (first, last)
+    assert last <= 1.25 * first + 5e-4, (first, last)
