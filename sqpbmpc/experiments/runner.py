@@ -148,7 +148,8 @@ def run_case(spec: CaseSpec, progress: bool | Callable[[int, int], None] = True,
     """
     sc = build_scenario(spec)
     if controller is None:
-        ctl = MPCController(sc.problem, sc.dt, qp_solver=spec.qp_solver, options=spec.options, theta0=sc.theta0)
+        ctl = MPCController(sc.problem, sc.dt, qp_solver=spec.qp_solver, options=spec.options, theta0=sc.theta0,
+                            env_filter=sc.env_filter)
     else:
         ctl = controller(sc)
     prog = _terminal_progress(spec.key) if progress is True else (progress or None)
