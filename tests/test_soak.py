@@ -12,8 +12,8 @@ every quarter of the run, while the controller carries on: the first and the
 last quarter do the same work, so a difference in their CPU time per step is
 growth, not a harder scene.
 
-Run with ``python -m pytest -m slow tests/test_soak.py -s`` (about a minute);
-``-s`` shows the figures.
+Run with ``python -m pytest -m slow tests/test_soak.py -s`` (two to three
+minutes on two cores); ``-s`` shows the figures.
 """
 
 from __future__ import annotations
