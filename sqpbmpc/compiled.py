@@ -56,7 +56,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .adjoint import rk4_adjoint
-from .exceptions import ProblemDefinitionError
+from .exceptions import InvalidArgumentError, ProblemDefinitionError
 from .simulate import rk4_forward
 
 __all__ = ["CompiledModel", "numba_available", "use_compiled", "check_model"]
@@ -208,6 +208,13 @@ class CompiledModel:
         ``None`` becomes :attr:`empty_env`; a real ndarray of the dimension of
         :attr:`empty_env` becomes a C-contiguous float64 array; anything else
         (lists, objects, other dimensions) returns ``None``.
+
+        Raises
+        ------
+        InvalidArgumentError
+            For such an array whose trailing shape differs from that of
+            :attr:`empty_env` (an ``(m, 1)`` scan for ``(0, 2)``): the compiled
+            functions index it by that shape, and would read past its end.
         """
         if env is None:
             return np.zeros(self._empty_env.shape)
@@ -216,6 +223,11 @@ class CompiledModel:
             and env.ndim == self._empty_env.ndim
             and env.dtype.kind in "fiu"
         ):
+            if env.shape[1:] != self._empty_env.shape[1:]:
+                raise InvalidArgumentError(
+                    f"env has shape {env.shape}; the compiled model {self._name!r} expects "
+                    f"{('m',) + self._empty_env.shape[1:]}"
+                )
             return _c_float(env)
         return None
 
