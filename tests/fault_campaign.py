@@ -607,6 +607,19 @@ def bad_solve_arguments() -> Record:
     return rec
 
 
+def bad_env_shapes() -> Record:
+    rec = Record("bad-env-shape", "Bad input", "sensor arrays of the wrong shape handed to the compiled "
+                 "navigation problem directly ((m, 1), (m, 3), (0, 3) for (m, 2) points)",
+                 "InvalidArgumentError (the compiled kernels would read past the array)")
+    sc = navigation_problem("forest", 1)
+    P, x0, th, tau = sc.problem, sc.x0, sc.theta0, sc.initial_tau()
+    for env in (np.ones((5, 1)), np.ones((5, 3)), np.zeros((0, 3)), np.ones((16, 1))):
+        _rejects(rec, lambda env=env: P.cost(x0, 0.0, th, tau, env), InvalidArgumentError)
+        _rejects(rec, lambda env=env: P.gradient(x0, 0.0, th, tau, env), InvalidArgumentError)
+        _rejects(rec, lambda env=env: solve_sqp(P, x0, 0.0, th, tau, env), InvalidArgumentError)
+    return rec
+
+
 def bad_controller_arguments() -> Record:
     rec = Record("bad-controller-arguments", "Bad input", "MPCController with an invalid period, backend, "
                  "options, initial parameters, first-interval minimum, budgets or filter",
@@ -881,6 +894,7 @@ CAMPAIGN: dict[str, Callable[[], Record]] = {
     "bad-problem-definition": bad_problem_definitions,
     "bad-sqp-options": bad_options,
     "bad-solve-sqp-arguments": bad_solve_arguments,
+    "bad-env-shape": bad_env_shapes,
     "bad-controller-arguments": bad_controller_arguments,
     "bad-step-arguments": bad_step_arguments,
     "bad-closed-loop-arguments": bad_closed_loop_arguments,

@@ -222,6 +222,15 @@
      - InvalidArgumentError / UnknownSolverError / ProblemDefinitionError
      - survived
    * - Bad input
+     - sensor arrays of the wrong shape handed to the compiled navigation problem directly ((m, 1), (m, 3), (0, 3) for (m, 2) points) (``bad-env-shape``)
+     - 12
+     - 0
+     - 0
+     - 12
+     - -
+     - InvalidArgumentError (the compiled kernels would read past the array)
+     - survived
+   * - Bad input
      - MPCController with an invalid period, backend, options, initial parameters, first-interval minimum, budgets or filter (``bad-controller-arguments``)
      - 20
      - 0
@@ -294,4 +303,4 @@
      - refused (exit status 2, one line); the results untouched
      - survived
 
-31 faults and bad inputs, 327 tries in all; 31 of 31 survived.
+32 faults and bad inputs, 339 tries in all; 32 of 32 survived.
