@@ -49,7 +49,6 @@ from typing import Callable
 import numpy as np
 import qpsolvers
 
-import sqpbmpc
 import sqpbmpc.mpc as mpc_module
 from sqpbmpc import (
     Behavior,
@@ -166,12 +165,10 @@ class NavLoop:
         self.x = np.asarray(sc.x0, dtype=float)
         self.t = 0.0
 
-    def step(self, rec: Record, env=None, raw: Callable | None = None):
-        """A step from the current state with ``env`` (default: the true scan, through ``raw`` if given)."""
+    def step(self, rec: Record, env=None):
+        """A step from the current state with ``env`` (default: the true scan)."""
         if env is None:
             env = self.sc.sense(self.x)
-            if raw is not None:
-                env = raw(env)
         st = checked_step(rec, self.ctl, self.x, self.t, env)
         if st is not None:
             self.x = advance(self.ctl.problem, st, self.x, self.sc.dt)
