@@ -416,16 +416,27 @@ class MPCController:
                        result=result, ok=result is not None, message="; ".join(n for n in notes if n),
                        status=status, faults=tuple(dict.fromkeys(faults)), time=elapsed, env=env)
 
+    def optimize(self, x: np.ndarray, t: float, theta, tau, env: Any, hessian: np.ndarray | None,
+                 options: SQPOptions) -> SQPResult:
+        """Optimize one step's plan from ``(theta, tau)``: :func:`~sqpbmpc.solve_sqp`.
+
+        The one place where the controller calls its optimizer: a subclass that
+        overrides it (another outer method, see :mod:`sqpbmpc.experiments.methods`)
+        keeps everything else of :meth:`step` (warm start, shift, sensor filter,
+        cold restart, plan guard). Returns a result with status 6 when the start
+        cannot be simulated; may raise an :class:`~sqpbmpc.SQPBMPCError`.
+        """
+        return solve_sqp(self.problem, x, t, theta, tau, env, self.qp_solver, options, hessian=hessian,
+                         min_first_interval=self.min_first_interval)
+
     def _solve(self, x, t, env, theta_ws, tau_ws, B, tic, faults, notes) -> SQPResult | None:
-        """The warm-started SQP, then once more from the initial plan if it failed; ``None`` if both did."""
-        P = self.problem
+        """The warm-started optimization, then once more from the initial plan if it failed; ``None`` if both did."""
         opts = self.options
         result: SQPResult | None = None
         try:
-            result = solve_sqp(P, x, t, theta_ws, tau_ws, env, self.qp_solver, opts, hessian=B,
-                               min_first_interval=self.min_first_interval)
+            result = self.optimize(x, t, theta_ws, tau_ws, env, B, opts)
         except SQPBMPCError as exc:
-            notes.append(f"the SQP raised {type(exc).__name__}: {exc}")
+            notes.append(f"the optimizer raised {type(exc).__name__}: {exc}")
             kind = "sqp-error"
         else:
             if result.status != 6:
@@ -441,8 +452,7 @@ class MPCController:
         if math.isfinite(opts.max_time):
             opts = opts.replace(max_time=max(opts.max_time - (time.perf_counter() - tic), 1e-9))
         try:
-            result = solve_sqp(P, x, t, theta_c, tau_c, env, self.qp_solver, opts,
-                               min_first_interval=self.min_first_interval)
+            result = self.optimize(x, t, theta_c, tau_c, env, None, opts)
         except SQPBMPCError as exc:
             notes.append(f"the cold restart raised {type(exc).__name__}: {exc}")
             faults.append("sqp-error")

@@ -30,7 +30,7 @@ Methods (:data:`METHODS`):
     :math:`z(\alpha) = P_\Omega(z - \alpha D g)`, accepted when
     :math:`J(z(\alpha)) \le J(z) + c_1 g^T (z(\alpha) - z)` (Bertsekas,
     *Nonlinear Programming*, 3rd ed., Sec. 2.3). :math:`P_\Omega` is the exact
-    projection :func:`~sqpbmpc.project_feasible`; :math:`D = \mathrm{diag}(D_j^2)`
+    projection :meth:`~sqpbmpc.qp.FeasibleSet.project`; :math:`D = \mathrm{diag}(D_j^2)`
     scales each variable by its typical magnitude (bound range, horizon), as
     the SQP's initial Hessian does. The first trial step of an iteration is
     twice the last accepted one.
@@ -62,7 +62,6 @@ applied plan, whichever method produced it.
 
 from __future__ import annotations
 
-import inspect
 import math
 import time
 from typing import Any, Callable, Sequence
@@ -72,7 +71,7 @@ import numpy as np
 from ..exceptions import InvalidArgumentError, SimulationError, SQPBMPCError
 from ..mpc import MPCController, MPCStep
 from ..problem import Evaluation, SwitchedProblem
-from ..qp import project_feasible
+from ..qp import DEFAULT_QP_SOLVER
 from ..sqp import STATUS_MESSAGES, SQPOptions, SQPResult, _variable_scale
 
 __all__ = ["METHODS", "QP_METHODS", "SQPMethod", "OuterMethodController", "ProjectedGradientController",
@@ -117,17 +116,6 @@ def step_record(step: MPCStep, solve_time: float | None = None) -> dict:
                 qp_failures=int(r.qp_failures), max_qp_violation=float(r.max_qp_violation),
                 kkt_residual=float(r.kkt_residual), fun=float(r.fun), time_total=float(r.time_total),
                 message=step.message)
-
-
-_HOOK = ("self", "x", "t", "env", "theta_ws", "tau_ws", "B", "tic", "faults", "notes")
-
-
-def _check_solve_hook() -> None:
-    """The outer methods plug into :meth:`MPCController.step` through its ``_solve``; fail loudly if it moved."""
-    hook = getattr(MPCController, "_solve", None)
-    if hook is None or tuple(inspect.signature(hook).parameters) != _HOOK:
-        raise SQPBMPCError("MPCController._solve(x, t, env, theta_ws, tau_ws, B, tic, faults, notes) is not "
-                           "there: the outer methods of sqpbmpc.experiments.methods need updating")
 
 
 class _Recorded:
@@ -178,7 +166,6 @@ class OuterMethodController(_Recorded, MPCController):
                  theta0: Sequence | None = None, min_first_interval: float | None = None,
                  max_iter: int | None = None, max_time: float | None = None,
                  env_filter: Callable[[Any], tuple[Any, str]] | None = None):
-        _check_solve_hook()
         super().__init__(problem, dt, options=options, theta0=theta0, min_first_interval=min_first_interval,
                          max_iter=max_iter, max_time=max_time, warm_hessian=False, env_filter=env_filter)
         self.qp_solver = None
@@ -193,9 +180,7 @@ class OuterMethodController(_Recorded, MPCController):
 
     def project(self, z: np.ndarray) -> np.ndarray:
         """The exact projection of ``z`` onto the feasible set of a step."""
-        P = self.problem
-        return project_feasible(z, P.params_lower, P.params_upper, P.layout.n_theta, self.min_first_interval,
-                                P.horizon)
+        return self._feasible.project(z)
 
     def violation(self, z: np.ndarray) -> float:
         """Largest violation of the bounds and the ordering by ``z`` (0 when feasible)."""
@@ -217,34 +202,9 @@ class OuterMethodController(_Recorded, MPCController):
         """
         raise NotImplementedError
 
-    def _solve(self, x, t, env, theta_ws, tau_ws, B, tic, faults, notes) -> SQPResult | None:
-        """The hook of :meth:`MPCController.step`: this method on the warm start, then cold if it failed."""
-        result: SQPResult | None = None
-        try:
-            result = self.solve(x, t, theta_ws, tau_ws, env)
-        except SQPBMPCError as exc:
-            notes.append(f"{self.method} raised {type(exc).__name__}: {exc}")
-            kind = "sqp-error"
-        else:
-            if result.status != 6:
-                return result
-            notes.append(result.message)
-            kind = "simulation"
-        if self._theta is None:
-            faults.append(kind)
-            return None
-        faults.append("warm-start-failed")
-        try:
-            result = self.solve(x, t, *self.initial_plan(t), env)
-        except SQPBMPCError as exc:
-            notes.append(f"the cold restart raised {type(exc).__name__}: {exc}")
-            faults.append("sqp-error")
-            return None
-        if result.status == 6:
-            notes.append(f"the cold restart failed too: {result.message}")
-            faults.append("simulation")
-            return None
-        return result
+    def optimize(self, x, t, theta, tau, env, hessian, options) -> SQPResult:
+        """The hook of :meth:`MPCController.step`: this method instead of the SQP."""
+        return self.solve(x, t, theta, tau, env)
 
     # ------------------------------------------------------------ helpers
     def _objective(self, x: np.ndarray, t: float, env: Any) -> "_Objective":
@@ -494,7 +454,7 @@ class ScipyController(OuterMethodController):
         return self._finish(obj, t, np.asarray(res.x, dtype=float), status, nit, note, own_success=own)
 
 
-def make_controller(method: str, scenario, qp_solver: str | Callable | None = "osqp",
+def make_controller(method: str, scenario, qp_solver: str | Callable | None = DEFAULT_QP_SOLVER,
                     options: SQPOptions | None = None, **kwargs) -> MPCController:
     """The controller of an outer method for a reference scenario.
 
