@@ -29,10 +29,17 @@ extensions = [
     "sphinx.ext.mathjax",
     "sphinx.ext.doctest",
     "numpydoc",
+    "myst_parser",
     "public_api",
 ]
 
-exclude_patterns = ["_build"]
+# Pages are reStructuredText or MyST markdown. The reports under results/ are
+# written by the commands that produce them and included by the results pages
+# (MyST's ``{include}``, which resolves a report's images relative to the
+# report, or ``.. include::`` with the MyST parser for a report without
+# images), never read as pages of their own.
+source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
+exclude_patterns = ["_build", "results/**"]
 templates_path: list[str] = []
 
 # -- autodoc ----------------------------------------------------
