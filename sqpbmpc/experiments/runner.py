@@ -180,6 +180,8 @@ def run_case(spec: CaseSpec, progress: bool | Callable[[int, int], None] = True,
         max_qp_violation=float(log.column("qp_violation").max()),
         qp_failures=int(log.column("qp_failures").sum()),
         collision=bool(log.collision), wall_time_s=wall,
+        step_status_counts={k: int(v) for k, v in zip(*np.unique(log.column("step_status"), return_counts=True))},
+        held_steps=int(np.sum(log.column("step_status") == "held")),
     )
     if sc.name == "orbit":
         summary.update(_orbit_metrics(sc, log))
@@ -218,14 +220,15 @@ def write_case(outdir, result: CaseResult, plot: bool = True) -> None:
     header += [f"theta_{k}" for k in range(max(n_th, default=0))]
     header += [f"tau_{i + 1}" for i in range(P.n_switches)]
     header += ["predicted_cost", "sqp_iters", "nfev", "njev", "solve_time_s", "status", "ok", "kkt_residual",
-               "qp_violation", "plan_violation", "clearance"]
+               "qp_violation", "plan_violation", "clearance", "step_status", "faults"]
     rows = []
     for r in log.rows:
         th = list(r["theta"]) + [""] * (max(n_th, default=0) - len(r["theta"]))
         rows.append([r["step"], f"{r['t']:.6f}", *(f"{v:.10g}" for v in r["x"]), r["behavior"], *th,
                      *(f"{v:.10g}" for v in r["tau"]), f"{r['predicted_cost']:.10g}", r["nit"], r["nfev"],
                      r["njev"], f"{r['solve_time']:.6g}", r["status"], int(r["ok"]), f"{r['kkt_residual']:.3e}",
-                     f"{r['qp_violation']:.3e}", f"{r['plan_violation']:.3e}", f"{r['clearance']:.6g}"])
+                     f"{r['qp_violation']:.3e}", f"{r['plan_violation']:.3e}", f"{r['clearance']:.6g}",
+                     r["step_status"], r["faults"]])
     atomic_write_csv(out / "log.csv", header, rows)
     atomic_write_json(out / "summary.json", result.summary)
     if plot:
