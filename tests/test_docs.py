@@ -15,7 +15,7 @@ import pytest
 import problems
 import sqpbmpc
 
-for _needed in ("sphinx", "numpydoc", "pydata_sphinx_theme"):
+for _needed in ("sphinx", "numpydoc", "pydata_sphinx_theme", "myst_parser"):
     pytest.importorskip(_needed, reason="the docs extra is not installed: python -m pip install -e '.[docs]'")
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -66,6 +66,37 @@ def test_api_reference_documents_modules(html, module):
     missing = [name for name in getattr(mod, "__all__", []) if not re.search(
         rf'id="[\w.]*\.{re.escape(name)}"', page)]
     assert not missing, f"api.html has no entry for {missing} of {module}.__all__"
+
+
+@pytest.mark.parametrize("page", ["results_paper", "results_constrained", "results_compare"])
+def test_results_pages_show_the_committed_figures(html, page):
+    """The reports' figures resolve (image paths inside an included report are relative to the report)."""
+    proc, outdir = html
+    assert proc.returncode == 0, report(proc)
+    srcs = re.findall(r'<img [^>]*src="([^"]+)"', (outdir / f"{page}.html").read_text(encoding="utf-8"))
+    assert srcs, f"{page}.html shows no figure"
+    missing = [src for src in srcs if not (outdir / src).is_file()]
+    assert not missing, f"{page}.html shows images that were not copied: {missing}"
+
+
+def bench_targets() -> dict[str, str]:
+    """The targets table of the committed bench report: target -> ``met`` or ``not met``."""
+    text = (DOCS / "results" / "bench" / "bench.md").read_text(encoding="utf-8")
+    rows = {}
+    for line in text.split("## Targets", 1)[1].splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 3 and cells[0] not in ("target", "---"):
+            rows[cells[0]] = cells[2].strip("*")
+    return rows
+
+
+def test_performance_page_explains_every_target_as_the_committed_report_has_it():
+    """docs/performance.rst says which targets are met; it must agree with docs/results/bench/bench.md."""
+    page = (DOCS / "performance.rst").read_text(encoding="utf-8")
+    explained = dict(re.findall(r"^   \* - (.+)\n     - (met|not met)$", page, re.MULTILINE))
+    committed = bench_targets()
+    assert committed, "no targets table in docs/results/bench/bench.md"
+    assert explained == committed, "update the targets table of docs/performance.rst to the bench report"
 
 
 def test_page_examples_run(tmp_path):
