@@ -73,9 +73,14 @@ def atomic_write_csv(path, header: Sequence[str], rows: Iterable[Sequence[Any]])
 
 
 def atomic_savefig(fig, path) -> None:
-    """Save a matplotlib figure atomically (PNG)."""
+    """Save a matplotlib figure atomically (PNG), then close it (pyplot keeps open figures alive)."""
+    import matplotlib.pyplot as plt
+
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    try:
+        fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    finally:
+        plt.close(fig)
     _atomic_write(Path(path), buf.getvalue())
 
 
