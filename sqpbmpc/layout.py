@@ -112,6 +112,19 @@ class Layout:
         return self.unpack_theta(z), np.array(z[self.tau_slice], dtype=float)
 
 
+def _as_finite_float(value, name: str) -> float:
+    """A finite float, or an :class:`InvalidArgumentError` naming the argument."""
+    if isinstance(value, bool):
+        raise InvalidArgumentError(f"{name} must be a number, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise InvalidArgumentError(f"{name} must be a number, got {value!r}") from exc
+    if not np.isfinite(v):
+        raise InvalidArgumentError(f"{name} must be finite, got {v}")
+    return v
+
+
 def _as_float_vector(value, name: str) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=float)

@@ -66,6 +66,7 @@ import numpy as np
 from .exceptions import InvalidArgumentError, SQPBMPCError
 from .hessian import DampedBFGS
 from .problem import SwitchedProblem
+from .layout import _as_finite_float
 from .qp import DEFAULT_QP_SOLVER, resolve_backend
 from .sqp import SQPOptions, SQPResult, _variable_scale, solve_sqp
 
@@ -188,7 +189,7 @@ class MPCController:
                  env_filter: Callable[[Any], tuple[Any, str]] | None = None):
         if not isinstance(problem, SwitchedProblem):
             raise InvalidArgumentError(f"problem must be a SwitchedProblem, not {type(problem).__name__}")
-        dt = _number(dt, "dt")
+        dt = _as_finite_float(dt, "dt")
         if not (0.0 < dt <= problem.horizon):
             raise InvalidArgumentError(f"dt must lie in (0, horizon = {problem.horizon}], got {dt}")
         resolve_backend(qp_solver)
@@ -204,7 +205,7 @@ class MPCController:
         self.problem = problem
         self.dt = dt
         self.qp_solver = qp_solver
-        first = dt if min_first_interval is None else _number(min_first_interval, "min_first_interval")
+        first = dt if min_first_interval is None else _as_finite_float(min_first_interval, "min_first_interval")
         if not (0.0 <= first <= problem.horizon):
             raise InvalidArgumentError(f"min_first_interval must lie in [0, horizon], got {first}")
         self.min_first_interval = first if problem.n_switches else 0.0
@@ -462,16 +463,3 @@ class MPCController:
             faults.append("simulation")
             return None
         return result
-
-
-def _number(value, name: str) -> float:
-    """A finite float, or an :class:`InvalidArgumentError` naming the argument."""
-    if isinstance(value, bool):
-        raise InvalidArgumentError(f"{name} must be a number, got {value!r}")
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise InvalidArgumentError(f"{name} must be a number, got {value!r}") from exc
-    if not math.isfinite(v):
-        raise InvalidArgumentError(f"{name} must be finite, got {v}")
-    return v

@@ -27,7 +27,7 @@ from .compiled import CompiledModel, check_model
 from .constraints import ConstraintSet, PathConstraint, TerminalConstraint, compile_constraints
 from .derivatives import fd_gradient, fd_jacobian
 from .exceptions import InvalidArgumentError, ProblemDefinitionError, SimulationError
-from .layout import Layout, _as_float_vector
+from .layout import Layout, _as_finite_float, _as_float_vector
 from .simulate import Trajectory, rk4_forward
 
 __all__ = [
@@ -671,13 +671,7 @@ class SwitchedProblem:
         return self._layout.pack_theta(theta)
 
     def _validate_t0(self, t0) -> float:
-        try:
-            t0 = float(t0)
-        except (TypeError, ValueError) as exc:
-            raise InvalidArgumentError(f"t0 must be a number, got {t0!r}") from exc
-        if not np.isfinite(t0):
-            raise InvalidArgumentError(f"t0 must be finite, got {t0}")
-        return t0
+        return _as_finite_float(t0, "t0")
 
     def _probe(self, x: np.ndarray) -> None:
         """Check once per state dimension that behaviors and costs return the right shapes."""
