@@ -24,7 +24,7 @@ import numpy as np
 
 from .adjoint import Gradient, rk4_adjoint
 from .compiled import CompiledModel, check_model
-from .constraints import ConstraintSet, PathConstraint, TerminalConstraint, compile_constraints
+from .constraints import ConstraintSet, TerminalConstraint, compile_constraints
 from .derivatives import fd_gradient, fd_jacobian
 from .exceptions import InvalidArgumentError, ProblemDefinitionError, SimulationError
 from .layout import Layout, _as_finite_float, _as_float_vector

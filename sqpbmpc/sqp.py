@@ -34,7 +34,7 @@ import numpy as np
 
 from .exceptions import InvalidArgumentError, SimulationError
 from .hessian import DampedBFGS
-from .problem import Evaluation, SwitchedProblem
+from .problem import SwitchedProblem
 from .qp import DEFAULT_QP_SOLVER, QPSubproblem, available_qp_solvers, resolve_backend, tolerance_options
 
 __all__ = ["SQPOptions", "SQPResult", "solve_sqp", "STATUS_MESSAGES"]

@@ -19,7 +19,6 @@ from sqpbmpc.cli import main
 from sqpbmpc.experiments.compare import (
     RESULT_COLUMNS,
     CompareCase,
-    ComparisonRow,
     ResultsSchemaError,
     comparison_cases,
     comparison_tasks,

@@ -218,7 +218,7 @@ class CasadiStepSolver:
         self.problem = P
         self.model = casadi_model(scenario)
         lay = P.layout
-        nt, N, n, H, K = lay.n_theta, P.n_switches, lay.size, P.horizon, P.steps_per_interval
+        nt, N, n, H = lay.n_theta, P.n_switches, lay.size, P.horizon
         self.min_first_interval = float(min_first_interval) if N else 0.0
         z = ca.SX.sym("z", n)
         x0 = ca.SX.sym("x0", self.model.n_state)

@@ -48,7 +48,7 @@ import numpy as np
 
 from .. import __version__
 from ..exceptions import InvalidArgumentError, SQPBMPCError
-from ..qp import available_qp_solvers, resolve_backend, tolerance_options
+from ..qp import available_qp_solvers, tolerance_options
 from ..sqp import SQPOptions
 from .io import atomic_savefig, atomic_write_csv, atomic_write_text
 from .methods import METHODS, QP_METHODS, make_controller
@@ -1117,7 +1117,7 @@ def write_report(outdir, rows: Sequence[ComparisonRow], settings: Mapping[str, A
     L += [f"- cases ({len(settings.get('cases', []))}): {', '.join(settings.get('cases', []))}",
           f"- methods: {', '.join(settings.get('methods', []))}",
           f"- QP backends of the SQP: {', '.join(backends)} (no fallbacks: each backend's failures are its own)",
-          f"- QP tolerance profiles: " + ", ".join(
+          "- QP tolerance profiles: " + ", ".join(
               f"`{p}` ({'backend defaults' if QP_PROFILES[p] is None else f'qp_tol = {QP_PROFILES[p]:g}'})"
               for p in settings.get("qp_profiles", [])),
           f"- outer settings of every method: tol = {opt.tol:g} (projected-gradient norm), max_iter = "

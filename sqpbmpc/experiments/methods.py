@@ -68,7 +68,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from ..exceptions import InvalidArgumentError, SimulationError, SQPBMPCError
+from ..exceptions import InvalidArgumentError, SimulationError
 from ..mpc import MPCController, MPCStep
 from ..problem import Evaluation, SwitchedProblem
 from ..qp import DEFAULT_QP_SOLVER
