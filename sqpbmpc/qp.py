@@ -45,6 +45,7 @@ __all__ = [
     "isotonic_projection",
     "available_qp_solvers",
     "DEFAULT_QP_SOLVER",
+    "TIME_LIMIT_OPTION",
     "tolerance_options",
     "resolve_backend",
 ]
@@ -76,6 +77,10 @@ _TOLERANCE_NAMES: dict[str, Callable[[float], dict]] = {
     "scs": lambda t: {"eps_abs": t, "eps_rel": t},
     "ecos": lambda t: {"abstol": t, "reltol": t, "feastol": t},
 }
+
+#: Backends that take a wall-time limit, and its option name: the SQP hands them
+#: what is left of its ``max_time``, so that one QP cannot overrun the budget by much.
+TIME_LIMIT_OPTION: dict[str, str] = {"osqp": "time_limit", "clarabel": "time_limit"}
 
 #: Backend defaults that keep the library quiet and deterministic.
 _QUIET: dict[str, dict] = {"osqp": {"raise_error": False}}

@@ -35,7 +35,7 @@ import numpy as np
 from .exceptions import InvalidArgumentError, SimulationError
 from .hessian import DampedBFGS
 from .problem import SwitchedProblem
-from .qp import DEFAULT_QP_SOLVER, QPSubproblem, available_qp_solvers, resolve_backend, tolerance_options
+from .qp import DEFAULT_QP_SOLVER, TIME_LIMIT_OPTION, QPSubproblem, available_qp_solvers, resolve_backend, tolerance_options
 
 __all__ = ["SQPOptions", "SQPResult", "solve_sqp", "STATUS_MESSAGES"]
 
@@ -628,11 +628,16 @@ def _qp_step(qp, B, g, z, chain, qp_opts, cnt, viol_tol, deadline=math.inf, h=No
 
     A backend point that violates the QP's constraints by more than ``viol_tol``
     counts as a failure (its violation is still recorded). A running backend is
-    never interrupted, but once ``deadline`` (a ``time.perf_counter()`` value)
-    has passed no further backend of the chain is tried.
+    never interrupted, but backends with a time limit of their own
+    (:data:`~sqpbmpc.qp.TIME_LIMIT_OPTION`) get the time left before
+    ``deadline`` (a ``time.perf_counter()`` value), and once it has passed no
+    further backend of the chain is tried.
     """
     for k, (name, backend) in enumerate(chain):
-        step = qp.solve(B, g, z, name, backend, qp_opts[name], h, Jh, penalty)
+        opts = qp_opts[name]
+        if backend is None and name in TIME_LIMIT_OPTION and math.isfinite(deadline):
+            opts = {**opts, TIME_LIMIT_OPTION[name]: max(deadline - time.perf_counter(), 1e-6)}
+        step = qp.solve(B, g, z, name, backend, opts, h, Jh, penalty)
         cnt.qp_solves += 1
         cnt.t_qp += step.time
         if step.found:

@@ -282,3 +282,23 @@ def test_projection_is_the_exact_euclidean_projection(rng):
         np.testing.assert_allclose(p, ref, atol=1e-9)
         assert np.all(p[:3] >= lb) and np.all(p[:3] <= ub)
         assert p[3] >= 0.1 and p[-1] <= 4.0 and np.all(np.diff(p[3:]) >= 0.0)
+
+
+@pytest.mark.parametrize("solver", [s for s in ("osqp", "clarabel") if s in BACKENDS])
+def test_backends_with_a_time_limit_get_the_remaining_budget(solver, monkeypatch):
+    seen = []
+    real = qpsolvers.solve_problem
+
+    def spy(problem, solver=None, **kwargs):
+        seen.append(kwargs.get("time_limit"))
+        return real(problem, solver=solver, **kwargs)
+
+    monkeypatch.setattr(qpsolvers, "solve_problem", spy)
+    sc = navigation_problem("forest", 2)
+    args = (sc.problem, sc.x0, 0.0, sc.theta0, sc.initial_tau(), sc.sense(sc.x0))
+    solve_sqp(*args, qp_solver=solver, options=SQPOptions(max_time=30.0, max_iter=3))
+    assert seen and all(v is not None and 0.0 < v <= 30.0 for v in seen)
+    assert seen == sorted(seen, reverse=True)  # what is left only shrinks
+    seen.clear()
+    solve_sqp(*args, qp_solver=solver, options=SQPOptions(max_iter=3))
+    assert seen and all(v is None for v in seen)  # no budget, no limit
