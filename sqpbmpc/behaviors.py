@@ -210,17 +210,20 @@ def vector_field_law(field: VectorField) -> FeedbackLaw:
     return FeedbackLaw(control, jacobians, field.n_params, name=f"follow {field.name}")
 
 
+def _positive(value, name: str) -> float:
+    """A finite positive number, or a :class:`ProblemDefinitionError` naming it."""
+    try:
+        out = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ProblemDefinitionError(f"{name} must be a number, got {value!r}") from exc
+    if not np.isfinite(out) or out <= 0.0:
+        raise ProblemDefinitionError(f"{name} must be finite and > 0, got {value!r}")
+    return out
+
+
 def _fixed_gain(value, name: str) -> float | None:
     """A fixed positive gain, or ``None`` when the gain is a parameter."""
-    if value is None:
-        return None
-    try:
-        gain = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ProblemDefinitionError(f"{name} must be a number or None (a parameter), got {value!r}") from exc
-    if not np.isfinite(gain) or gain <= 0.0:
-        raise ProblemDefinitionError(f"{name} must be finite and > 0 (or None: a parameter), got {value!r}")
-    return gain
+    return None if value is None else _positive(value, f"{name} (a fixed gain, or None for a parameter)")
 
 
 def gradient_field_law(
@@ -394,16 +397,6 @@ def _as_point(value, name: str) -> np.ndarray:
     if p.shape != (2,) or not np.all(np.isfinite(p)):
         raise ProblemDefinitionError(f"{name} must be a finite point of shape (2,), got {value!r}")
     return p
-
-
-def _positive(value, name: str) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ProblemDefinitionError(f"{name} must be a number, got {value!r}") from exc
-    if not np.isfinite(out) or out <= 0.0:
-        raise ProblemDefinitionError(f"{name} must be finite and > 0, got {value!r}")
-    return out
 
 
 def goal_field(goal, saturation: float | None = None) -> VectorField:
