@@ -41,11 +41,13 @@ evaluation).
 
 Compile time
 ------------
-numba compiles the two kernels for each distinct pair ``(rhs, jac)`` (the
-functions are part of the kernels' argument types), the first time they are
-used in a process: about 2 to 5 s for a reference problem, nothing is cached
-on disk. Build a model once and reuse it (the reference problems memoize
-theirs by their numbers).
+numba compiles the two kernels once per model, with the model's ``rhs`` and
+``jac`` inlined (each model has its own two entry points, which take arrays
+only), the first time they are used in a process: about 2 to 5 s for a
+reference problem, nothing is cached on disk. Build a model once and reuse it
+(the reference problems memoize theirs by their numbers). The optimizer's own
+small loops (projection, BFGS update) are compiled once and cached on disk
+(:class:`small_kernel`).
 """
 
 from __future__ import annotations
@@ -59,7 +61,7 @@ from .adjoint import rk4_adjoint
 from .exceptions import InvalidArgumentError, ProblemDefinitionError
 from .simulate import rk4_forward
 
-__all__ = ["CompiledModel", "numba_available", "use_compiled", "check_model"]
+__all__ = ["CompiledModel", "numba_available", "use_compiled", "check_model", "small_kernel"]
 
 
 def numba_available() -> bool:
@@ -98,12 +100,43 @@ def _numba():
     return numba
 
 
+class small_kernel:
+    """A loop over small arrays, run compiled by numba when it is installed, else as written.
+
+    Used as a decorator on the optimizer's own hot helpers (the projection, the
+    BFGS update): plain Python on scalars and preallocated arrays that numba
+    compiles as they are. The function is compiled on its first call
+    (``numba.njit(cache=True)``, so later processes load it from numba's disk
+    cache); without numba the same source runs interpreted and gives the same
+    numbers. ``py_func`` is the undecorated function.
+    """
+
+    def __init__(self, fn: Callable):
+        functools.update_wrapper(self, fn)
+        self.py_func = fn
+        self._impl = None
+
+    def __call__(self, *args):
+        impl = self._impl
+        if impl is None:
+            impl = self._impl = (_numba().njit(cache=True, nogil=True, error_model="numpy")(self.py_func)
+                                 if numba_available() else self.py_func)
+        return impl(*args)
+
+
+_JIT = dict(cache=False, nogil=True, error_model="numpy")
+
+
 @functools.lru_cache(maxsize=None)
 def _kernels():
-    """The two kernels of :mod:`sqpbmpc.simulate` and :mod:`sqpbmpc.adjoint`, jitted (once per process)."""
+    """The two kernels of :mod:`sqpbmpc.simulate` and :mod:`sqpbmpc.adjoint`, jitted for inlining (once per process).
+
+    They are inlined into each model's own entry points (:meth:`CompiledModel._entry_points`), so that
+    a call from Python passes arrays only: a jitted function as an argument costs numba a slow type
+    lookup on every call, and inlining lets the model's functions be called directly.
+    """
     numba = _numba()
-    opts = dict(cache=False, nogil=True, error_model="numpy")
-    return numba.njit(**opts)(rk4_forward), numba.njit(**opts)(rk4_adjoint)
+    return numba.njit(inline="always", **_JIT)(rk4_forward), numba.njit(inline="always", **_JIT)(rk4_adjoint)
 
 
 def _c_float(a) -> np.ndarray:
@@ -155,7 +188,7 @@ class CompiledModel:
     CompiledModel(name='integrator')
     """
 
-    __slots__ = ("_rhs", "_jac", "_empty_env", "_name")
+    __slots__ = ("_rhs", "_jac", "_empty_env", "_name", "_entries")
 
     def __init__(self, rhs, jac, empty_env=None, name: str | None = None):
         _numba()
@@ -177,6 +210,7 @@ class CompiledModel:
         self._jac = jac
         self._empty_env = env0
         self._name = name or getattr(getattr(rhs, "py_func", None), "__name__", "compiled model")
+        self._entries = None
 
     @property
     def rhs(self) -> Callable:
@@ -231,21 +265,37 @@ class CompiledModel:
             return _c_float(env)
         return None
 
+    def _entry_points(self):
+        """The kernels with this model's functions bound in (compiled on first use)."""
+        if self._entries is None:
+            numba = _numba()
+            fwd, adj = _kernels()
+            rhs, jac = self._rhs, self._jac
+
+            @numba.njit(**_JIT)
+            def forward(x0, dur, K, th, off, env):
+                return fwd(x0, dur, K, th, off, env, rhs)
+
+            @numba.njit(**_JIT)
+            def adjoint(stages, kf, kl, dur, K, th, off, env, lam_end, cost_weight, node_src):
+                return adj(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight, node_src)
+
+            self._entries = (forward, adjoint)
+        return self._entries
+
     def forward(self, x0, dur, K, th, off, env):
         """:func:`~sqpbmpc.simulate.rk4_forward`, compiled, with this model's ``rhs``.
 
         ``env`` must come from :meth:`env_array`.
         """
-        fwd, _ = _kernels()
-        return fwd(_c_float(x0), _c_float(dur), int(K), _c_float(th), off, env, self._rhs)
+        return self._entry_points()[0](_c_float(x0), _c_float(dur), int(K), _c_float(th), off, env)
 
     def adjoint(self, stages, kf, kl, dur, K, th, off, env, lam_end, cost_weight=1.0, node_src=None):
         """:func:`~sqpbmpc.adjoint.rk4_adjoint`, compiled, with this model's ``jac``."""
-        _, adj = _kernels()
         if node_src is None:
             node_src = np.zeros((0, stages.shape[2]))
-        return adj(stages, kf, kl, _c_float(dur), int(K), _c_float(th), off, env, self._jac, _c_float(lam_end),
-                   float(cost_weight), _c_float(node_src))
+        return self._entry_points()[1](stages, kf, kl, _c_float(dur), int(K), _c_float(th), off, env,
+                                       _c_float(lam_end), float(cost_weight), _c_float(node_src))
 
 
 def _probe_theta(lb: np.ndarray, ub: np.ndarray) -> np.ndarray:

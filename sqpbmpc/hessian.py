@@ -37,7 +37,47 @@ from __future__ import annotations
 
 import numpy as np
 
+from .compiled import small_kernel
+
 __all__ = ["DampedBFGS"]
+
+_SKIPPED, _RESET, _DAMPED, _FLOORED = -2, -1, 1, 2
+
+
+@small_kernel
+def _damped_update(B, s, y, eta, max_condition):
+    """One damped update of ``B`` (module formulas); returns ``(B_new, code)``.
+
+    ``code``: ``_SKIPPED`` (zero step or non-finite data, ``B`` unchanged),
+    ``_RESET`` (no positive curvature along ``s`` or a non-finite update), else
+    the bits ``_DAMPED`` and ``_FLOORED`` of what was applied.
+    """
+    if not (np.all(np.isfinite(s)) and np.all(np.isfinite(y))) or not np.any(s):
+        return B, _SKIPPED
+    Bs = B @ s
+    sBs = float(s @ Bs)
+    sy = float(s @ y)
+    if sBs <= 0.0 or not np.isfinite(sBs):
+        return B, _RESET
+    code = 0
+    if sy >= eta * sBs:
+        r = y.copy()
+    else:
+        phi = (1.0 - eta) * sBs / (sBs - sy)
+        r = phi * y + (1.0 - phi) * Bs
+        code |= _DAMPED
+    sr = float(s @ r)
+    Bn = B - np.outer(Bs, Bs) / sBs + np.outer(r, r) / sr
+    Bn = 0.5 * (Bn + Bn.T)
+    if not np.all(np.isfinite(Bn)):
+        return B, _RESET
+    lam, V = np.linalg.eigh(Bn)
+    floor = lam[-1] / max_condition
+    if lam[0] < floor:
+        Bn = (V * np.maximum(lam, floor)) @ V.T
+        Bn = 0.5 * (Bn + Bn.T)
+        code |= _FLOORED
+    return Bn, code
 
 
 class DampedBFGS:
@@ -69,7 +109,7 @@ class DampedBFGS:
         self.n_resets = 0
         self.n_floored = 0
         self._fresh = B is None
-        self.B = self.initial() if B is None else np.array(B, dtype=float)
+        self.B = self.initial() if B is None else np.array(B, dtype=float, order="C")
 
     def initial(self) -> np.ndarray:
         """The scaled diagonal :math:`\\gamma\\,\\mathrm{diag}(1/D^2)`."""
@@ -86,9 +126,11 @@ class DampedBFGS:
 
         A pair is skipped when the step is zero or the data are not finite.
         """
-        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(y))) or not np.any(s):
-            return False
+        s = np.ascontiguousarray(s, dtype=float)
+        y = np.ascontiguousarray(y, dtype=float)
         if self._fresh:
+            if not (np.all(np.isfinite(s)) and np.all(np.isfinite(y))) or not np.any(s):
+                return False
             # Shanno-Phua: match the diagonal's scale to the curvature along s.
             ss, ys = s / self.scale, y * self.scale
             sy = ss @ ys
@@ -96,30 +138,14 @@ class DampedBFGS:
                 self.gamma = float(np.clip((ys @ ys) / sy, 1e-8, 1e8))
                 self.B = self.initial()
             self._fresh = False
-        Bs = self.B @ s
-        sBs = float(s @ Bs)
-        sy = float(s @ y)
-        if sBs <= 0.0 or not np.isfinite(sBs):
+        Bn, code = _damped_update(np.ascontiguousarray(self.B), s, y, self.eta, self.max_condition)
+        if code == _SKIPPED:
+            return False
+        if code == _RESET:
             self.reset()
             return False
-        if sy >= self.eta * sBs:
-            r = y
-        else:
-            phi = (1.0 - self.eta) * sBs / (sBs - sy)
-            r = phi * y + (1.0 - phi) * Bs
-            self.n_damped += 1
-        sr = float(s @ r)
-        Bn = self.B - np.outer(Bs, Bs) / sBs + np.outer(r, r) / sr
-        Bn = 0.5 * (Bn + Bn.T)
-        if not np.all(np.isfinite(Bn)):
-            self.reset()
-            return False
-        lam, V = np.linalg.eigh(Bn)
-        floor = lam[-1] / self.max_condition
-        if lam[0] < floor:
-            Bn = (V * np.maximum(lam, floor)) @ V.T
-            Bn = 0.5 * (Bn + Bn.T)
-            self.n_floored += 1
+        self.n_damped += bool(code & _DAMPED)
+        self.n_floored += bool(code & _FLOORED)
         self.B = Bn
         self.n_updates += 1
         return True

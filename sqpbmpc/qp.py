@@ -27,6 +27,7 @@ whatever the backend's tolerance.
 from __future__ import annotations
 
 import math
+import time
 import warnings
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
@@ -35,6 +36,7 @@ import numpy as np
 import qpsolvers
 import scipy.sparse as sp
 
+from .compiled import small_kernel
 from .exceptions import UnknownSolverError
 
 __all__ = [
@@ -133,23 +135,70 @@ def resolve_backend(qp_solver: str | QPBackend) -> tuple[str, QPBackend | None]:
     return qp_solver, None
 
 
+@small_kernel
+def _project_kernel(z, zlb, zub, n_theta, s_lo, s_hi, snap):
+    """:func:`project_feasible` on prepared arrays (``snap`` of length ``z.size``, or empty for none)."""
+    n = z.shape[0]
+    out = np.empty(n)
+    for j in range(n):
+        v = z[j]
+        if v < zlb[j]:
+            v = zlb[j]
+        if v > zub[j]:
+            v = zub[j]
+        out[j] = v
+    for k in range(n_theta + 1, n):
+        if out[k] < out[k - 1]:
+            # Pool adjacent violators on the unclipped switch times, then clip.
+            m_max = n - n_theta
+            vals = np.empty(m_max)
+            wts = np.empty(m_max)
+            lens = np.empty(m_max, dtype=np.int64)
+            m = 0
+            for i in range(m_max):
+                vals[m], wts[m], lens[m] = z[n_theta + i], 1.0, 1
+                while m > 0 and vals[m - 1] > vals[m]:
+                    w = wts[m - 1] + wts[m]
+                    vals[m - 1] = (wts[m - 1] * vals[m - 1] + wts[m] * vals[m]) / w
+                    wts[m - 1] = w
+                    lens[m - 1] += lens[m]
+                    m -= 1
+                m += 1
+            i = n_theta
+            for b in range(m):
+                v = min(max(vals[b], s_lo), s_hi)
+                for _ in range(lens[b]):
+                    out[i] = v
+                    i += 1
+            break
+    if snap.shape[0]:
+        for j in range(n_theta):
+            if out[j] - zlb[j] <= snap[j]:
+                out[j] = zlb[j]
+            elif zub[j] - out[j] <= snap[j]:
+                out[j] = zub[j]
+        for j in range(n_theta, n):
+            if out[j] - s_lo <= snap[j]:
+                out[j] = s_lo
+            elif s_hi - out[j] <= snap[j]:
+                out[j] = s_hi
+        for j in range(n_theta + 1, n):
+            if out[j] - out[j - 1] <= snap[j]:
+                out[j] = out[j - 1]
+    for j in range(n_theta + 1, n):  # the running maximum: order exact in floating point
+        if out[j] < out[j - 1]:
+            out[j] = out[j - 1]
+    return out
+
+
+_NO_SNAP = np.zeros(0)
+
+
 def isotonic_projection(y: np.ndarray) -> np.ndarray:
     """Euclidean projection onto ``{x : x_1 <= x_2 <= ... <= x_n}`` (pool adjacent violators)."""
-    n = y.shape[0]
-    vals = np.empty(n)
-    wts = np.empty(n)
-    lens = np.empty(n, dtype=np.int64)
-    m = 0
-    for k in range(n):
-        vals[m], wts[m], lens[m] = y[k], 1.0, 1
-        while m > 0 and vals[m - 1] > vals[m]:
-            w = wts[m - 1] + wts[m]
-            vals[m - 1] = (wts[m - 1] * vals[m - 1] + wts[m] * vals[m]) / w
-            wts[m - 1] = w
-            lens[m - 1] += lens[m]
-            m -= 1
-        m += 1
-    return np.repeat(vals[:m], lens[:m])
+    y = np.ascontiguousarray(y, dtype=float)
+    inf = np.full(y.shape[0], np.inf)
+    return _project_kernel(y, -inf, inf, 0, -np.inf, np.inf, _NO_SNAP)
 
 
 def project_feasible(z: np.ndarray, lb: np.ndarray, ub: np.ndarray, n_theta: int,
@@ -171,30 +220,27 @@ def project_feasible(z: np.ndarray, lb: np.ndarray, ub: np.ndarray, n_theta: int
     ``snap`` of their predecessor are set equal to it. Interior-point backends
     return points a hair inside an active constraint; snapping identifies the
     active set, so that bounds active at the optimum are hit exactly.
+
+    The loops run compiled by numba when it is installed (:class:`~sqpbmpc.compiled.small_kernel`).
     """
-    if lb.shape[0] == z.shape[0]:  # bounds of the whole of z, prepared by FeasibleSet
-        zlb, zub = lb, ub
-        lb, ub = lb[:n_theta], ub[:n_theta]
-    else:
-        zlb = np.concatenate((lb, [s_lo] * (z.size - n_theta)))
-        zub = np.concatenate((ub, [s_hi] * (z.size - n_theta)))
-    out = np.minimum(np.maximum(z, zlb), zub)
-    s = out[n_theta:]
-    if s.size > 1 and np.any(s[1:] < s[:-1]):
-        s[:] = np.minimum(np.maximum(isotonic_projection(z[n_theta:]), s_lo), s_hi)
+    z = np.ascontiguousarray(z, dtype=float)
+    n = z.shape[0]
+    if lb.shape[0] != n:  # parameter bounds only: extend them with the switch-time range
+        lb = np.concatenate((lb, np.full(n - n_theta, float(s_lo))))
+        ub = np.concatenate((ub, np.full(n - n_theta, float(s_hi))))
+    return _project_kernel(z, np.ascontiguousarray(lb, dtype=float), np.ascontiguousarray(ub, dtype=float),
+                           int(n_theta), float(s_lo), float(s_hi), _snap_vector(snap, n))
+
+
+def _snap_vector(snap, n: int) -> np.ndarray:
+    """``snap`` as the kernel takes it: one float per component, or empty for no snapping."""
+    if type(snap) is np.ndarray and snap.shape == (n,) and snap.dtype == np.float64:
+        return snap
+    if isinstance(snap, (int, float)):
+        return np.full(n, float(snap)) if snap else _NO_SNAP
     if np.any(snap):
-        snap = np.broadcast_to(np.asarray(snap, dtype=float), z.shape)
-        th = out[:n_theta]
-        sn = snap[:n_theta]
-        th[:] = np.where(th - lb <= sn, lb, np.where(ub - th <= sn, ub, th))
-        ss = snap[n_theta:]
-        s[:] = np.where(s - s_lo <= ss, s_lo, np.where(s_hi - s <= ss, s_hi, s))
-        for k in range(1, s.size):
-            if s[k] - s[k - 1] <= ss[k]:
-                s[k] = s[k - 1]
-    if s.size > 1:
-        s[:] = np.maximum.accumulate(s)
-    return out
+        return np.array(np.broadcast_to(np.asarray(snap, dtype=float), (n,)))
+    return _NO_SNAP
 
 
 class FeasibleSet:
@@ -271,7 +317,8 @@ class FeasibleSet:
     def project(self, z: np.ndarray, snap: np.ndarray | float = 0.0) -> np.ndarray:
         """The exact projection of ``z`` (see the class); ``snap`` as for :func:`project_feasible`."""
         if not self.groups and not self.shifted:
-            return project_feasible(z, self.zlb, self.zub, self.n_theta, self.u_lo, self.u_hi, snap)
+            return _project_kernel(np.ascontiguousarray(z, dtype=float), self.zlb, self.zub, self.n_theta,
+                                   self.u_lo, self.u_hi, _snap_vector(snap, self.zlb.shape[0]))
         w = np.array(z, dtype=float)
         for g in self.groups:
             w[g] = w[g].mean()
@@ -434,7 +481,7 @@ class QPSubproblem:
             Gn = np.hstack((J_nl, -np.eye(self.m)))
             G = np.vstack((G, Gn))
             parts.append(-np.asarray(h_nl, dtype=float))
-        h = np.concatenate(parts) if parts else None
+        h = (parts[0] if len(parts) == 1 else np.concatenate(parts)) if parts else None
         lo = np.minimum(np.maximum(self.dlb - z, -self.max_step), 0.0)
         hi = np.maximum(np.minimum(self.dub - z, self.max_step), 0.0)
         if self.m:
@@ -445,19 +492,19 @@ class QPSubproblem:
     def violation(self, z: np.ndarray, x: np.ndarray, rhs=None) -> float:
         """Largest violation of the QP's constraints by the QP point ``x`` at ``z``."""
         G, h, lo, hi = self.rhs(z) if rhs is None else rhs
-        v = max(0.0, float(np.max(lo - x, initial=0.0)), float(np.max(x - hi, initial=0.0)))
+        v = 0.0
+        if x.size:
+            v = max(v, (lo - x).max(), (x - hi).max())
         if G is not None:
-            v = max(v, float(np.max(G @ x - h, initial=0.0)))
+            v = max(v, (G @ x - h).max())
         if self.A_eq is not None:
-            v = max(v, float(np.max(np.abs(self.A_eq @ x), initial=0.0)))
-        return v
+            v = max(v, np.abs(self.A_eq @ x).max())
+        return float(v)
 
     def solve(self, B: np.ndarray, g: np.ndarray, z: np.ndarray, solver: str,
               backend: QPBackend | None, options: Mapping[str, Any], h_nl=None, J_nl=None,
               penalty: float = 0.0) -> QPStep:
         """Solve the QP for the step at ``z``; never raises for a backend failure."""
-        import time
-
         rhs = self.rhs(z, h_nl, J_nl)
         G, h, lo, hi = rhs
         sparse = backend is None and solver in qpsolvers.sparse_solvers and solver not in qpsolvers.dense_solvers
@@ -491,7 +538,7 @@ class QPSubproblem:
         if not getattr(sol, "found", x is not None) or x is None:
             return QPStep(None, False, math.inf, solver, "backend reported no solution", elapsed)
         x = np.asarray(x, dtype=float).reshape(-1)
-        if x.shape != (self.n + self.m,) or not np.all(np.isfinite(x)):
+        if x.shape != (self.n + self.m,) or not np.isfinite(x).all():
             return QPStep(None, False, math.inf, solver, "backend returned a non-finite or misshapen point",
                           elapsed)
         mult = None

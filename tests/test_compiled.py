@@ -40,6 +40,41 @@ def test_kernels_are_the_plain_functions_compiled():
     assert fwd.py_func is rk4_forward and adj.py_func is rk4_adjoint
 
 
+def test_small_kernels_compiled_and_interpreted_agree(rng):
+    """The projection and the BFGS update give the same numbers compiled and as written."""
+    from sqpbmpc.hessian import _FLOORED, _damped_update
+    from sqpbmpc.qp import _project_kernel
+
+    nt, N = 4, 5
+    lb, ub = np.array([-1.0, 0.0, -2.0, -np.inf]), np.array([1.0, 0.5, 2.0, np.inf])
+    zlb = np.concatenate((lb, np.full(N, 0.1)))
+    zub = np.concatenate((ub, np.full(N, 3.0)))
+    unordered = 0
+    for k in range(200):
+        z = rng.normal(scale=2.0, size=nt + N)
+        unordered += bool(np.any(np.diff(z[nt:]) < 0))
+        snap = np.full(nt + N, 0.05) if k % 2 else np.zeros(0)
+        got = _project_kernel(z, zlb, zub, nt, 0.1, 3.0, snap)
+        want = _project_kernel.py_func(z, zlb, zub, nt, 0.1, 3.0, snap)
+        np.testing.assert_array_equal(got, want)
+        assert np.all(np.diff(got[nt:]) >= 0) and np.all(got >= zlb) and np.all(got <= zub)
+    assert unordered > 100  # the pooling branch ran
+
+    floored = 0
+    for k in range(100):
+        M = rng.normal(size=(6, 6))
+        B = M @ M.T + 1e-3 * np.eye(6)
+        s, y = rng.normal(size=6), rng.normal(size=6)
+        if k % 3 == 0:
+            y = np.zeros(6)  # no curvature: damping, and repeated updates need the floor
+        got, code = _damped_update(B, s, y, 0.2, 1e3)
+        want, code_py = _damped_update.py_func(B, s, y, 0.2, 1e3)
+        assert code == code_py
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+        floored += bool(code & _FLOORED)
+    assert floored > 0
+
+
 @pytest.mark.parametrize("n", [0, 1, 2, 3, 4])
 def test_orbit_compiled_matches_plain(n, rng):
     sc, sp = orbit_problem(n), orbit_problem(n, compiled=False)
