@@ -16,6 +16,7 @@ A :class:`SwitchedProblem` is immutable; the receding-horizon state lives in
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
@@ -427,6 +428,7 @@ class SwitchedProblem:
         self._constraint_list = constraints
         self._off = self._layout.offsets
         self._probed: set[int] = set()
+        self._feasible_sets: dict = {}
         self._lb.setflags(write=False)
         self._ub.setflags(write=False)
 
@@ -555,6 +557,9 @@ class SwitchedProblem:
     def feasible_set(self, min_first_interval: float = 0.0):
         """The simple constraints (bounds, groups, ordering, dwell times) as a :class:`~sqpbmpc.qp.FeasibleSet`.
 
+        The set is built once per ``min_first_interval`` and shared (it is not
+        modified by its users).
+
         Raises
         ------
         ProblemDefinitionError
@@ -562,8 +567,14 @@ class SwitchedProblem:
         """
         from .qp import FeasibleSet
 
-        return FeasibleSet(self._lb, self._ub, self.n_switches, min_first_interval, self._horizon,
-                           self._cons.groups, self._cons.min_lengths)
+        key = float(min_first_interval)
+        fs = self._feasible_sets.get(key)
+        if fs is None:
+            fs = FeasibleSet(self._lb, self._ub, self.n_switches, key, self._horizon,
+                             self._cons.groups, self._cons.min_lengths)
+            if len(self._feasible_sets) < 16:
+                self._feasible_sets[key] = fs
+        return fs
 
     def nonlinear_constraints(self, ev: "Evaluation", env: Any = None,
                               jacobian: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
@@ -748,7 +759,7 @@ class SwitchedProblem:
         th = z[: lay.n_theta]
         s = z[lay.n_theta :]
         edges = np.concatenate(([0.0], s, [self._horizon]))
-        dur = np.diff(edges)
+        dur = edges[1:] - edges[:-1]
         K = self._K
         t_start = time.perf_counter()
         env_c = None if self._compiled is None else self._compiled.env_array(env)
@@ -770,13 +781,17 @@ class SwitchedProblem:
         phi = sum(float(c.fun(thetas[i + 1], thetas[i])) for i, c in enumerate(self._switch))
         x_end = xs[-1]
         psi = float(self._terminal.fun(x_end, env))
-        if not (np.isfinite(phi) and np.isfinite(psi)):
+        if not (math.isfinite(phi) and math.isfinite(psi)):
             raise SimulationError(
-                f"the {'switch' if not np.isfinite(phi) else 'terminal'} cost is not finite",
+                f"the {'switch' if not math.isfinite(phi) else 'terminal'} cost is not finite",
                 interval=lay.n_intervals - 1,
                 time=t0 + self._horizon,
             )
-        times = t0 + np.append(np.repeat(edges[:-1], K) + np.repeat(dur, K) * self._grid_k / K, self._horizon)
+        grid_k = self._grid_k
+
+        def times():
+            return t0 + np.append(np.repeat(edges[:-1], K) + np.repeat(dur, K) * grid_k / K, edges[-1])
+
         traj = Trajectory(times, xs, self._grid_interval.copy(), lint, phi, psi)
         J = traj.cost
         t_forward = time.perf_counter() - t_start
@@ -802,7 +817,7 @@ class SwitchedProblem:
                 gth[self._off[i] : self._off[i + 1]] += g_prev
             gs = gdur[:-1] - gdur[1:]
             grad = np.concatenate((gth, gs))
-            if not np.all(np.isfinite(grad)):
+            if not np.isfinite(grad).all():
                 raise SimulationError("the adjoint sweep produced a non-finite gradient")
             structured = Gradient([gth[self._off[i] : self._off[i + 1]].copy() for i in range(lay.n_intervals)],
                                   gs.copy(), gdur, lam)

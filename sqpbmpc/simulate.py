@@ -26,8 +26,6 @@ the interpreter or compiled.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 __all__ = ["Trajectory", "rk4_forward", "RK4_B", "RK4_C"]
@@ -116,7 +114,6 @@ def rk4_forward(x0, dur, K, th, off, env, rhs):
     return xs, stages, kf, kl, lint, -1
 
 
-@dataclass(frozen=True)
 class Trajectory:
     """A simulated plan: the grid, the states on it, and the parts of the cost.
 
@@ -135,14 +132,35 @@ class Trajectory:
         :math:`\\sum_i \\Phi_i(\\theta_i, \\theta_{i-1})`.
     terminal_cost : float
         :math:`\\Psi(x(t_0 + \\Delta))`.
+
+    Notes
+    -----
+    ``t`` may be given as a zero-argument function instead of an array: the
+    optimizers simulate many plans whose grid nobody reads, so the
+    simulation passes the grid's formula and ``t`` is computed on first access.
     """
 
-    t: np.ndarray
-    x: np.ndarray
-    interval: np.ndarray
-    running_cost: np.ndarray
-    switch_cost: float
-    terminal_cost: float
+    __slots__ = ("_t", "x", "interval", "running_cost", "switch_cost", "terminal_cost")
+
+    def __init__(self, t, x: np.ndarray, interval: np.ndarray, running_cost: np.ndarray, switch_cost: float,
+                 terminal_cost: float):
+        self._t = t
+        self.x = x
+        self.interval = interval
+        self.running_cost = running_cost
+        self.switch_cost = switch_cost
+        self.terminal_cost = terminal_cost
+
+    @property
+    def t(self) -> np.ndarray:
+        """Absolute time of each grid node."""
+        if callable(self._t):
+            self._t = self._t()
+        return self._t
+
+    def __repr__(self) -> str:
+        return (f"Trajectory(nodes={self.x.shape[0]}, intervals={self.running_cost.shape[0]}, "
+                f"cost={self.cost:.6g})")
 
     @property
     def cost(self) -> float:

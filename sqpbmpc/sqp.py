@@ -412,9 +412,11 @@ def solve_sqp(
         cnt.t_adj += ev.time_backward
         return ev
 
+    no_constraints = (np.zeros(0), np.zeros((0, n)))
+
     def constraints_at(ev, jac):
         if not nonlinear:
-            return np.zeros(0), np.zeros((0, n))
+            return no_constraints
         t = time.perf_counter()
         h, Jh = problem.nonlinear_constraints(ev, env, jacobian=jac)
         cnt.t_adj += time.perf_counter() - t
@@ -428,7 +430,7 @@ def solve_sqp(
         return not has_rows or cons.row_violation(w) == 0.0
 
     def chi(w, g):
-        return float(np.max(np.abs(project(w - g) - w), initial=0.0))
+        return float(np.abs(project(w - g) - w).max()) if w.size else 0.0
 
     stationarity = [math.inf]  # the last measure: chi, or the scaled QP step with general constraints
     h_now = [np.zeros(0)]
@@ -471,7 +473,7 @@ def solve_sqp(
     mu = options.penalty * max(1.0, abs(ev.fun))
 
     def merit(e, hv):
-        return e.fun + mu * float(np.sum(np.maximum(hv, 0.0)))
+        return e.fun + mu * float(np.maximum(hv, 0.0).sum()) if hv.size else e.fun
 
     notes: list[str] = []
     status = 2
@@ -509,8 +511,9 @@ def solve_sqp(
         phi0 = merit(ev, h)
         accepted = None
         if d is not None:
-            lin = h + Jh @ d if nonlinear else h
-            slope = float(g @ d) - mu * float(np.sum(np.maximum(h, 0.0)) - np.sum(np.maximum(lin, 0.0)))
+            slope = float(g @ d)
+            if nonlinear:  # the l1 penalty's predicted change along d
+                slope -= mu * float(np.maximum(h, 0.0).sum() - np.maximum(h + Jh @ d, 0.0).sum())
             if slope < 0.0:
                 accepted = _line_search(evaluate, project, admissible, z, phi0, slope, d, options, t_start,
                                         (lambda e: constraints_at(e, False)[0]) if nonlinear else None, merit)
@@ -561,7 +564,7 @@ def solve_sqp(
             except StopIteration:
                 status = 4
                 break
-        if np.max(np.abs(step)) <= options.step_tol:
+        if np.abs(step).max() <= options.step_tol:
             status = 1
             break
         if (options.ftol > 0.0 and f_old - merit(ev, h) <= options.ftol * max(1.0, abs(ev.fun))
