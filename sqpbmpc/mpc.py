@@ -68,9 +68,11 @@ from .hessian import DampedBFGS
 from .problem import SwitchedProblem
 from .layout import _as_finite_float
 from .qp import DEFAULT_QP_SOLVER, resolve_backend
-from .sqp import SQPOptions, SQPResult, _variable_scale, solve_sqp
+from .sqp import SQPOptions, SQPResult, solve_sqp
 
 __all__ = ["MPCController", "MPCStep", "STEP_STATUS", "STEP_FAULTS"]
+
+_EPS = float(np.finfo(float).eps)
 
 #: Values of :attr:`MPCStep.status` and their meaning.
 STEP_STATUS = {
@@ -272,7 +274,7 @@ class MPCController:
             src = self._theta[j] if j <= N else self._theta[N]
             theta.append(src.copy() if src.shape == self._theta_init[i].shape else self._theta_init[i].copy())
         tau = np.concatenate((self._tau[k:], np.full(k, t + H)))
-        z = self._feasible.project(np.concatenate((lay.pack_theta(theta), tau - t)))
+        z = self._feasible.project(np.concatenate(theta + [tau - t]))  # the stored plan is validated
         B = None
         if self._hessian is not None and self.warm_hessian:
             B = self._shift_hessian(k)
@@ -294,7 +296,7 @@ class MPCController:
         for i in range(N):
             if i + k < N:
                 old[n_theta + i] = n_theta + i + k
-        B = DampedBFGS(_variable_scale(P)).initial()
+        B = DampedBFGS(P.variable_scale).initial()
         keep = np.nonzero(old >= 0)[0]
         B[np.ix_(keep, keep)] = self._hessian[np.ix_(old[keep], old[keep])]
         return B
@@ -317,18 +319,18 @@ class MPCController:
             tau = np.asarray(tau, dtype=float)
         except (TypeError, ValueError):
             return False
-        if tau.shape != (lay.n_switches,) or not (np.all(np.isfinite(flat)) and np.all(np.isfinite(tau))):
+        if tau.shape != (lay.n_switches,) or not (np.isfinite(flat).all() and np.isfinite(tau).all()):
             return False
-        if not (np.all(flat >= P.params_lower) and np.all(flat <= P.params_upper)):
+        if not ((flat >= P.params_lower).all() and (flat <= P.params_upper).all()):
             return False
         if tau.size and not (tau[0] >= t + self.min_first_interval and tau[-1] <= t + P.horizon
-                             and np.all(np.diff(tau) >= 0.0)):
+                             and (tau[1:] >= tau[:-1]).all()):
             return False
         # Dwell times, shared parameters and general rows hold exactly in the relative
         # coordinates z = (theta, tau - t) the SQP works in; absolute times are one
         # rounding of t + s away, so those are checked to a few ulps of |t| + horizon.
         cons = P.constraints
-        ulps = 8.0 * np.finfo(float).eps * (abs(t) + P.horizon)
+        ulps = 8.0 * _EPS * (abs(t) + P.horizon)
         if tau.size and np.any(cons.min_lengths > 0):
             edges = np.concatenate(([t], tau, [t + P.horizon]))
             if np.any(np.diff(edges) < cons.min_lengths - ulps):

@@ -431,6 +431,10 @@ class SwitchedProblem:
         self._feasible_sets: dict = {}
         self._lb.setflags(write=False)
         self._ub.setflags(write=False)
+        rng = self._ub - self._lb
+        self._zscale = np.concatenate((np.where(np.isfinite(rng) & (rng > 0), rng, 1.0),
+                                       np.full(self.n_switches, self._horizon)))
+        self._zscale.setflags(write=False)
 
     # ------------------------------------------------------------------ set-up
     def _bounds(self, spec, name: str, fill: float) -> np.ndarray:
@@ -525,6 +529,16 @@ class SwitchedProblem:
     def params_upper(self) -> np.ndarray:
         """Upper parameter bounds, concatenated over intervals (read-only)."""
         return self._ub
+
+    @property
+    def variable_scale(self) -> np.ndarray:
+        """Typical magnitude :math:`D_j` of each component of ``z = (theta, tau - t0)`` (read-only).
+
+        A parameter's bound range (1 where a bound is infinite or the range is
+        zero), the horizon for switch times. The optimizers scale their
+        Hessian approximation, stopping tests and step checks by it.
+        """
+        return self._zscale
 
     @property
     def name(self) -> str:

@@ -313,6 +313,7 @@ class FeasibleSet:
         self.zlb = np.concatenate((lb, np.full(self.N, self.u_lo)))
         self.zub = np.concatenate((ub, np.full(self.N, self.u_hi)))
         self.lb, self.ub = lb, ub
+        self._subproblems: dict = {}
 
     def project(self, z: np.ndarray, snap: np.ndarray | float = 0.0) -> np.ndarray:
         """The exact projection of ``z`` (see the class); ``snap`` as for :func:`project_feasible`."""
@@ -467,6 +468,19 @@ class QPSubproblem:
         self.b_eq = np.zeros(len(eq)) if eq else None
         self.gaps_mid = feasible.gaps[1:N] if N > 1 else np.zeros(0)
         self.eps = 1e-6
+
+    @classmethod
+    def on(cls, feasible: "FeasibleSet", A: np.ndarray | None = None, row_lower=None, row_upper=None,
+           n_nonlinear: int = 0, max_step: float = 1e4) -> "QPSubproblem":
+        """The subproblem for these data, built once per feasible set and reused (solves do not modify it)."""
+        key = (id(A), id(row_lower), id(row_upper), int(n_nonlinear), float(max_step))
+        hit = feasible._subproblems.get(key)
+        if hit is not None and hit[0] is A and hit[1] is row_lower and hit[2] is row_upper:
+            return hit[3]
+        qp = cls(feasible, A, row_lower, row_upper, n_nonlinear, max_step)
+        if len(feasible._subproblems) < 16:
+            feasible._subproblems[key] = (A, row_lower, row_upper, qp)
+        return qp
 
     def rhs(self, z: np.ndarray, h_nl=None, J_nl=None):
         """``G``, ``h``, ``lb`` and ``ub`` of the QP at the iterate ``z``."""

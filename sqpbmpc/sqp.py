@@ -279,13 +279,6 @@ class _Counters:
     fallbacks: list = field(default_factory=list)
 
 
-def _variable_scale(problem: SwitchedProblem) -> np.ndarray:
-    """Typical magnitude of each variable: bound range (or 1), the horizon for switch times."""
-    rng = problem.params_upper - problem.params_lower
-    th = np.where(np.isfinite(rng) & (rng > 0), rng, 1.0)
-    return np.concatenate((th, np.full(problem.n_switches, problem.horizon)))
-
-
 def solve_sqp(
     problem: SwitchedProblem,
     x0,
@@ -385,14 +378,14 @@ def solve_sqp(
             raise InvalidArgumentError(f"hessian must be a finite ({n}, {n}) matrix") from exc
         if hessian.shape != (n, n) or not np.all(np.isfinite(hessian)):
             raise InvalidArgumentError(f"hessian must be a finite ({n}, {n}) matrix")
-    bfgs = DampedBFGS(_variable_scale(problem), eta=options.bfgs_damping,
+    bfgs = DampedBFGS(problem.variable_scale, eta=options.bfgs_damping,
                       max_condition=options.bfgs_max_condition, B=hessian)
     chain = [(solver, backend)] + [(f, None) for f in options.qp_fallbacks
                                    if f != solver and f in available_qp_solvers()]
     qp_opts = {name: {**tolerance_options(name, options.qp_tol), **options.qp_options}
                if name == solver else tolerance_options(name, options.qp_tol) for name, _ in chain}
     cnt = _Counters()
-    scale = _variable_scale(problem)
+    scale = problem.variable_scale
     snap = options.active_tol * scale
     viol_tol = options.qp_violation_tol * float(np.max(scale, initial=1.0))
     nonlinear = bool(cons.nonlinear)
@@ -454,7 +447,8 @@ def solve_sqp(
             fallbacks=list(cnt.fallbacks), hessian=bfgs.B.copy(), time_simulation=cnt.t_sim,
             time_adjoint=cnt.t_adj, time_qp=cnt.t_qp, time_total=time.perf_counter() - t_start,
             trajectory=ev.trajectory if ev is not None else None, z=w.copy(),
-            constraint_violation=float(max(0.0, np.max(h_now[0], initial=0.0))) if ev is not None else math.inf,
+            constraint_violation=(max(0.0, float(h_now[0].max())) if h_now[0].size else 0.0) if ev is not None
+            else math.inf,
         )
 
     if has_rows and not admissible(z):
@@ -468,8 +462,8 @@ def solve_sqp(
     except SimulationError as exc:
         return result(z, None, 6, 0, str(exc))
     h_now[0] = h
-    qp = QPSubproblem(feasible, cons.A, cons.row_lower, cons.row_upper, n_nonlinear=h.size,
-                      max_step=options.max_step)
+    qp = QPSubproblem.on(feasible, cons.A, cons.row_lower, cons.row_upper, n_nonlinear=h.size,
+                         max_step=options.max_step)
     mu = options.penalty * max(1.0, abs(ev.fun))
 
     def merit(e, hv):

@@ -72,7 +72,7 @@ from ..exceptions import InvalidArgumentError, SimulationError
 from ..mpc import MPCController, MPCStep
 from ..problem import Evaluation, SwitchedProblem
 from ..qp import DEFAULT_QP_SOLVER
-from ..sqp import STATUS_MESSAGES, SQPOptions, SQPResult, _variable_scale
+from ..sqp import STATUS_MESSAGES, SQPOptions, SQPResult
 
 __all__ = ["METHODS", "QP_METHODS", "SQPMethod", "OuterMethodController", "ProjectedGradientController",
            "ScipyController", "make_controller", "step_record"]
@@ -315,7 +315,7 @@ class ProjectedGradientController(OuterMethodController):
     def solve(self, x, t, theta, tau, env) -> SQPResult:
         opt = self.options
         obj = self._objective(x, t, env)
-        D = _variable_scale(self.problem) ** 2
+        D = self.problem.variable_scale ** 2
         z = self._start(theta, tau, t)
         ev = obj(z, True)
         if ev is None:
