@@ -8,6 +8,7 @@ best of several repeats unless it says median or p90.
 
 from __future__ import annotations
 
+import dataclasses
 import platform
 import sys
 import time
@@ -284,6 +285,79 @@ def _bench_casadi(rep: BenchReport, quick: bool, qp_solver: str) -> None:
                      f"{log_ours.closed_loop_cost:.4f}", f"{log_c.closed_loop_cost:.4f}", failed])
     rep.table(["problem", "sqpbmpc median (ms)", "CasADi+IPOPT median (ms)", "speed-up", "closed-loop cost (ours)",
                "closed-loop cost (IPOPT)", "IPOPT failed steps"], rows)
+    if quick:
+        return
+    _bench_casadi_environments(rep, qp_solver, casadi_baseline)
+    _bench_casadi_same_states(rep, qp_solver, casadi_baseline)
+
+
+def _bench_casadi_environments(rep: BenchReport, qp_solver: str, casadi_baseline) -> None:
+    """Both controllers' closed loops in every navigation environment (N = 2)."""
+    from problems import ENVIRONMENTS, navigation_problem
+
+    rep.add("### Navigation in every environment (N = 2)")
+    rep.add("A navigation closed loop is decided by its route: which side of an obstacle the first plans pass "
+            "on changes the cost several-fold (the compare report shows the same spread between runs of one "
+            "controller), so one environment says little about the cost of either method.")
+    rep.add()
+    rows, speed, ratio = [], [], []
+    for env in ENVIRONMENTS:
+        sc = navigation_problem(env, 2)
+        ours, log_ours = _closed_loop_steps(sc, qp_solver, 60.0)
+        log_c = simulate_closed_loop(casadi_baseline.CasadiController(sc), sc.x0, 0.0, 60.0, sc.sense,
+                                     sc.clearance, sc.robot_radius, stop=_goal_stop(sc), keep_plans=False)
+        theirs = log_c.column("solve_time")[1:]
+        speed.append(np.median(theirs) / np.median(ours))
+        ratio.append(log_ours.closed_loop_cost / log_c.closed_loop_cost)
+        rows.append([env, f"{1e3 * np.median(ours):.2f}", f"{1e3 * np.median(theirs):.2f}", f"{speed[-1]:.1f}x",
+                     f"{log_ours.closed_loop_cost:.4f}", f"{log_c.closed_loop_cost:.4f}", f"{ratio[-1]:.3f}",
+                     "yes" if log_ours.stopped_early and log_c.stopped_early else "no",
+                     int(np.sum(~log_c.column("ok")))])
+    gm_speed, gm_ratio = (float(np.exp(np.mean(np.log(v)))) for v in (speed, ratio))
+    rows.append(["geometric mean", "", "", f"{gm_speed:.1f}x", "", "", f"{gm_ratio:.3f}", "", ""])
+    rep.figures.update(casadi_speedup_navigation_gmean=gm_speed, casadi_cost_ratio_navigation_gmean=gm_ratio)
+    rep.table(["environment", "sqpbmpc median (ms)", "IPOPT median (ms)", "speed-up", "closed-loop cost (ours)",
+               "closed-loop cost (IPOPT)", "cost ratio", "both reach the goal", "IPOPT failed steps"], rows)
+
+
+class _SameStates(MPCController):
+    """Our SQP step solved next to IPOPT's, from the same state and warm start, on IPOPT's closed loop."""
+
+    def __init__(self, sc, ipopt, qp_solver):
+        super().__init__(sc.problem, sc.dt, qp_solver=qp_solver, theta0=sc.theta0)
+        self.ipopt = ipopt
+        self.pairs = []
+
+    def optimize(self, x, t, theta, tau, env, hessian, options):
+        ours = super().optimize(x, t, theta, tau, env, hessian, options)
+        theirs = self.ipopt.solve(x, t, theta, tau, env)
+        self.pairs.append((ours.fun, theirs.fun))
+        # IPOPT's plan drives the loop; our BFGS matrix carries on to our next step.
+        return dataclasses.replace(theirs, hessian=ours.hessian)
+
+
+def _bench_casadi_same_states(rep: BenchReport, qp_solver: str, casadi_baseline) -> None:
+    """Per-step cost of both methods from identical states and warm starts."""
+    from problems import navigation_problem, orbit_problem
+
+    rep.add("### Each step from the same state and warm start")
+    rep.add("Along IPOPT's own closed loop, every step is also solved by sqpbmpc (default MPC options) from the "
+            "same state, sensor scan and warm start; the table compares the two plans' costs J of that step.")
+    rep.add()
+    rows = []
+    for key, label, sc, dur in (("orbit", "orbit N=2", orbit_problem(2), 20.0),
+                                ("navigation", "navigation forest N=2", navigation_problem("forest", 2), 60.0)):
+        ctl = _SameStates(sc, casadi_baseline.CasadiController(sc), qp_solver)
+        simulate_closed_loop(ctl, sc.x0, 0.0, dur, sc.sense, sc.clearance, sc.robot_radius,
+                             stop=_goal_stop(sc), keep_plans=False)
+        ours, theirs = np.array(ctl.pairs).T
+        ok = np.isfinite(ours) & np.isfinite(theirs)
+        excess = ours[ok] / theirs[ok] - 1.0
+        rep.figures[f"same_state_median_excess_{key}"] = float(np.median(excess))
+        rows.append([label, int(ok.sum()), f"{np.median(excess):+.1e}", f"{np.percentile(excess, 90):+.1e}",
+                     f"{excess.max():+.1e}", f"{excess.min():+.1e}", f"{np.mean(excess <= 1e-9):.0%}"])
+    rep.table(["problem", "steps", "median J_ours/J_IPOPT - 1", "p90", "max", "min", "steps with J_ours <= J_IPOPT"],
+              rows)
 
 
 def run_benchmarks(quick: bool = False, qp_solver: str = DEFAULT_QP_SOLVER, echo: Callable[[str], Any] = print,
