@@ -255,10 +255,9 @@ def navigation_model(v_d=1.0, rho1=1.0, rho2=0.5, rho3=50.0, rho4=4.0) -> Compil
     jit = numba.njit(cache=False, error_model="numpy")
 
     @jit
-    def rhs(i, x, th, pts):
+    def rhs(i, x, th, pts, f):
         c = np.cos(x[2])
         s = np.sin(x[2])
-        f = np.empty(3)
         f[0] = th[0] * c
         f[1] = th[0] * s
         f[2] = th[1]
@@ -267,17 +266,14 @@ def navigation_model(v_d=1.0, rho1=1.0, rho2=0.5, rho3=50.0, rho4=4.0) -> Compil
             d0 = x[0] - pts[k, 0]
             d1 = x[1] - pts[k, 1]
             bumps += np.exp(-rho4 * (d0 * d0 + d1 * d1))
-        L = 0.5 * rho1 * (th[0] - v_d) ** 2 + 0.5 * rho2 * th[1] ** 2 + rho3 * bumps
-        return f, L
+        return 0.5 * rho1 * (th[0] - v_d) ** 2 + 0.5 * rho2 * th[1] ** 2 + rho3 * bumps
 
     @jit
-    def jac(i, x, th, pts):
+    def jac(i, x, th, pts, fx, fp, lx, lp):
         c = np.cos(x[2])
         s = np.sin(x[2])
-        fx = np.zeros((3, 3))
         fx[0, 2] = -th[0] * s
         fx[1, 2] = th[0] * c
-        fp = np.zeros((3, 2))
         fp[0, 0] = c
         fp[1, 0] = s
         fp[2, 1] = 1.0
@@ -289,15 +285,12 @@ def navigation_model(v_d=1.0, rho1=1.0, rho2=0.5, rho3=50.0, rho4=4.0) -> Compil
             e = np.exp(-rho4 * (d0 * d0 + d1 * d1))
             g0 += e * d0
             g1 += e * d1
-        lx = np.zeros(3)
         lx[0] = -2.0 * rho3 * rho4 * g0
         lx[1] = -2.0 * rho3 * rho4 * g1
-        lp = np.empty(2)
         lp[0] = rho1 * (th[0] - v_d)
         lp[1] = rho2 * th[1]
-        return fx, fp, lx, lp
 
-    return CompiledModel(rhs, jac, empty_env=np.zeros((0, 2)), name="constant-velocity arc")
+    return CompiledModel(rhs, jac, empty_env=np.zeros((0, 2)), name="constant-velocity arc", in_place=True)
 
 
 def navigation_problem(env: str | Environment = "forest", n_switches: int = 2, compiled: bool | None = None,

@@ -92,14 +92,13 @@ def orbit_model(center=(0.0, 0.0), r_d=2.0, v_d=1.0, rho1=1.0, rho2=0.5, rho_r=1
         return u0, u1, u0 * c + u1 * s, c * u1 - s * u0, c, s, d0, d1, rho
 
     @jit
-    def rhs(i, x, th, env):
+    def rhs(i, x, th, env, f):
         u0, u1, v, w, c, s, d0, d1, rho = controls(x, th)
-        f = np.empty(3)
         f[0] = v * c
         f[1] = v * s
         f[2] = w
         e = rho - r_d
-        return f, 0.5 * rho1 * (v - v_d) ** 2 + 0.5 * rho2 * w**2 + 0.5 * rho_r * e**2
+        return 0.5 * rho1 * (v - v_d) ** 2 + 0.5 * rho2 * w**2 + 0.5 * rho_r * e**2
 
     @jit
     def chain(F, l, m, q0, q1, c, s, a, b):
@@ -113,15 +112,13 @@ def orbit_model(center=(0.0, 0.0), r_d=2.0, v_d=1.0, rho1=1.0, rho2=0.5, rho_r=1
         l[m] = a * dv + b * dw
 
     @jit
-    def jac(i, x, th, env):
+    def jac(i, x, th, env, fx, fp, lx, lp):
         gs, gc, w_f, r = th[0], th[1], th[2], th[3]
         u0, u1, v, w, c, s, d0, d1, rho = controls(x, th)
         gam = gc * (r - rho)
         k = gs * gc / rho if rho > 0.0 else 0.0
         a = rho1 * (v - v_d)
         b = rho2 * w
-        fx = np.empty((3, 3))
-        lx = np.empty(3)
         # position: u_p = gs (gam I + w R) - (gs gc / rho) d d^T, R = ((0, 1), (-1, 0))
         chain(fx, lx, 0, gs * gam - k * d0 * d0, -gs * w_f - k * d1 * d0, c, s, a, b)
         chain(fx, lx, 1, gs * w_f - k * d0 * d1, gs * gam - k * d1 * d1, c, s, a, b)
@@ -134,15 +131,12 @@ def orbit_model(center=(0.0, 0.0), r_d=2.0, v_d=1.0, rho1=1.0, rho2=0.5, rho_r=1
             lx[0] += q * d0
             lx[1] += q * d1
         # parameters: u_theta = (gam d + w R d, gs (r - rho) d, gs R d, gs gc d)
-        fp = np.empty((3, 4))
-        lp = np.empty(4)
         chain(fp, lp, 0, gam * d0 + w_f * d1, gam * d1 - w_f * d0, c, s, a, b)
         chain(fp, lp, 1, gs * (r - rho) * d0, gs * (r - rho) * d1, c, s, a, b)
         chain(fp, lp, 2, gs * d1, -gs * d0, c, s, a, b)
         chain(fp, lp, 3, gs * gc * d0, gs * gc * d1, c, s, a, b)
-        return fx, fp, lx, lp
 
-    return CompiledModel(rhs, jac, empty_env=np.zeros((0, 2)), name="orbit field follower")
+    return CompiledModel(rhs, jac, empty_env=np.zeros((0, 2)), name="orbit field follower", in_place=True)
 
 
 def orbit_problem(n_switches: int = 2, compiled: bool | None = None, **overrides) -> Scenario:

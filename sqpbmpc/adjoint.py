@@ -60,7 +60,12 @@ def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight,
     dur, K, th, off, env
         As for :func:`~sqpbmpc.simulate.rk4_forward`.
     jac : callable
-        ``jac(i, x, theta_i, env) -> (df/dx (n, n), df/dtheta (n, p_i), dL/dx (n,), dL/dtheta (p_i,))``.
+        ``jac(i, x, theta_i, env, fx, fp, lx, lp)``: writes
+        :math:`\\partial f_i/\\partial x` into ``fx`` ``(n, n)``,
+        :math:`\\partial f_i/\\partial \\theta_i` into ``fp`` ``(n, p_i)``,
+        :math:`\\partial L_i/\\partial x` into ``lx`` ``(n,)`` and
+        :math:`\\partial L_i/\\partial \\theta_i` into ``lp`` ``(p_i,)``, all
+        zero-filled on entry (so it writes only the nonzero entries).
     lam_end : ndarray, shape (n,)
         :math:`\\lambda(t_0 + \\Delta) = \\nabla \\Psi`.
     cost_weight : float
@@ -90,6 +95,8 @@ def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight,
     gth = np.zeros(th.shape[0])
     gdur = np.zeros(M)
     bk = np.empty((4, n))
+    fx = np.empty((n, n))
+    lx = np.empty(n)
     # Element loops rather than matrix products and array expressions: in the
     # compiled kernel (see sqpbmpc.compiled) ``fx.T @ v`` would call BLAS on
     # 3 x 3 matrices and every temporary would cost an allocation.
@@ -98,6 +105,8 @@ def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight,
         lo = off[i]
         hi = off[i + 1]
         thi = th[lo:hi]
+        fp = np.empty((n, hi - lo))
+        lp = np.empty(hi - lo)
         gsum = 0.0
         for k in range(K - 1, -1, -1):
             s = i * K + k
@@ -113,7 +122,11 @@ def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight,
             for m in range(n):
                 anew[m] = a[m]
             for j in range(3, -1, -1):
-                fx, fp, lx, lp = jac(i, stages[s, j], thi, env)
+                fx[:] = 0.0
+                fp[:] = 0.0
+                lx[:] = 0.0
+                lp[:] = 0.0
+                jac(i, stages[s, j], thi, env, fx, fp, lx, lp)
                 wl = RK4_B[j] * dt * cost_weight
                 # bX = fx^T bk_j + wl lx;  a_new += bX;  bk_{j-1} += c_j dt bX;  gdt += c_j k_{j-1} . bX
                 kbx = 0.0

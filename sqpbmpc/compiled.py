@@ -23,6 +23,21 @@ Contract of a compiled model
     ``(n, p_i)``, :math:`\partial L_i/\partial x` ``(n,)`` and
     :math:`\partial L_i/\partial \theta_i` ``(p_i,)``, as new float64 arrays.
 
+With ``CompiledModel(..., in_place=True)`` the two functions write into arrays
+the kernels own instead, which they hand over zero-filled (so a function writes
+only its nonzero entries, and must write nothing outside the arrays' shapes):
+
+``rhs(i, x, theta_i, env, f) -> L``
+    writes :math:`f_i` into ``f`` ``(n,)`` and returns :math:`L_i`;
+``jac(i, x, theta_i, env, fx, fp, lx, lp) -> None``
+    writes the four derivatives above into the four arrays.
+
+This is the kernels' own interface (:func:`~sqpbmpc.simulate.rk4_forward`,
+:func:`~sqpbmpc.adjoint.rk4_adjoint`); a returning model is adapted to it by
+copying its new arrays. The in-place form allocates nothing per RK4 stage,
+which takes about a third off a reference problem's forward sweep and half
+off its adjoint sweep. Both reference problems use it.
+
 Both are numba-jitted functions (``numba.njit``; ``error_model="numpy"`` is
 recommended, so that a division by zero gives ``inf``/``nan``, which the
 kernel reports as a :class:`~sqpbmpc.SimulationError`, instead of raising).
@@ -156,15 +171,20 @@ class CompiledModel:
     Parameters
     ----------
     rhs : numba dispatcher
-        ``rhs(i, x, theta_i, env) -> (f (n,), L float)``.
+        ``rhs(i, x, theta_i, env) -> (f (n,), L float)``, or with ``in_place``
+        ``rhs(i, x, theta_i, env, f) -> L``.
     jac : numba dispatcher
-        ``jac(i, x, theta_i, env) -> (df/dx (n, n), df/dtheta (n, p_i), dL/dx (n,), dL/dtheta (p_i,))``.
+        ``jac(i, x, theta_i, env) -> (df/dx (n, n), df/dtheta (n, p_i), dL/dx (n,), dL/dtheta (p_i,))``,
+        or with ``in_place`` ``jac(i, x, theta_i, env, fx, fp, lx, lp)``.
     empty_env : array_like, optional
         The environment handed to the functions when the caller passes
         ``env=None``; default ``np.zeros((0, 2))`` (no sensed points). Its
         dimension is the one the compiled path accepts.
     name : str, optional
         A label for reports.
+    in_place : bool, default False
+        Whether ``rhs`` and ``jac`` write their results into given arrays
+        (see the module contract).
 
     Raises
     ------
@@ -186,11 +206,29 @@ class CompiledModel:
     >>> model = CompiledModel(rhs, jac, name="integrator")
     >>> model
     CompiledModel(name='integrator')
+    >>> f, L = model.rhs_values(0, np.zeros(2), np.array([3.0, 4.0]), model.empty_env)
+    >>> f, L
+    (array([3., 4.]), 12.5)
+
+    The same model in place:
+
+    >>> @numba.njit
+    ... def rhs_ip(i, x, th, env, f):
+    ...     f[:] = th
+    ...     return 0.5 * (th @ th)
+    >>> @numba.njit
+    ... def jac_ip(i, x, th, env, fx, fp, lx, lp):
+    ...     for k in range(x.shape[0]):
+    ...         fp[k, k] = 1.0
+    ...     lp[:] = th
+    >>> CompiledModel(rhs_ip, jac_ip, in_place=True).rhs_values(0, np.zeros(2), np.array([3.0, 4.0]),
+    ...                                                         model.empty_env)
+    (array([3., 4.]), 12.5)
     """
 
-    __slots__ = ("_rhs", "_jac", "_empty_env", "_name", "_entries")
+    __slots__ = ("_rhs", "_jac", "_empty_env", "_name", "_entries", "_in_place")
 
-    def __init__(self, rhs, jac, empty_env=None, name: str | None = None):
+    def __init__(self, rhs, jac, empty_env=None, name: str | None = None, in_place: bool = False):
         _numba()
         from numba.core.dispatcher import Dispatcher
 
@@ -211,16 +249,41 @@ class CompiledModel:
         self._empty_env = env0
         self._name = name or getattr(getattr(rhs, "py_func", None), "__name__", "compiled model")
         self._entries = None
+        self._in_place = bool(in_place)
 
     @property
     def rhs(self) -> Callable:
-        """The jitted ``rhs(i, x, theta_i, env) -> (f, L)``."""
+        """The jitted ``rhs`` as given (returning or in place, see :attr:`in_place`)."""
         return self._rhs
 
     @property
     def jac(self) -> Callable:
-        """The jitted ``jac(i, x, theta_i, env) -> (fx, fp, lx, lp)``."""
+        """The jitted ``jac`` as given (returning or in place, see :attr:`in_place`)."""
         return self._jac
+
+    @property
+    def in_place(self) -> bool:
+        """Whether ``rhs`` and ``jac`` write into given arrays (the kernels' interface)."""
+        return self._in_place
+
+    def rhs_values(self, i: int, x: np.ndarray, theta: np.ndarray, env: np.ndarray) -> tuple[np.ndarray, float]:
+        """``(f, L)`` of interval ``i``, whichever the form of ``rhs`` (new arrays; for checks and tests)."""
+        x, theta, env = _c_float(x), _c_float(theta), _c_float(env)
+        if not self._in_place:
+            f, L = self._rhs(int(i), x, theta, env)
+            return np.asarray(f, dtype=float), float(L)
+        f = np.zeros(x.shape[0])
+        return f, float(self._rhs(int(i), x, theta, env, f))
+
+    def jac_values(self, i: int, x: np.ndarray, theta: np.ndarray, env: np.ndarray) -> tuple:
+        """``(fx, fp, lx, lp)`` of interval ``i``, whichever the form of ``jac`` (new arrays)."""
+        x, theta, env = _c_float(x), _c_float(theta), _c_float(env)
+        if not self._in_place:
+            return tuple(np.asarray(a, dtype=float) for a in self._jac(int(i), x, theta, env))
+        n, p = x.shape[0], theta.shape[0]
+        out = (np.zeros((n, n)), np.zeros((n, p)), np.zeros(n), np.zeros(p))
+        self._jac(int(i), x, theta, env, *out)
+        return out
 
     @property
     def empty_env(self) -> np.ndarray:
@@ -271,6 +334,8 @@ class CompiledModel:
             numba = _numba()
             fwd, adj = _kernels()
             rhs, jac = self._rhs, self._jac
+            if not self._in_place:
+                rhs, jac = _in_place_adapters(rhs, jac)
 
             @numba.njit(**_JIT)
             def forward(x0, dur, K, th, off, env):
@@ -296,6 +361,27 @@ class CompiledModel:
             node_src = np.zeros((0, stages.shape[2]))
         return self._entry_points()[1](stages, kf, kl, _c_float(dur), int(K), _c_float(th), off, env,
                                        _c_float(lam_end), float(cost_weight), _c_float(node_src))
+
+
+def _in_place_adapters(rhs, jac):
+    """The kernels' in-place interface for a model whose functions return new arrays (they copy them)."""
+    numba = _numba()
+
+    @numba.njit(inline="always", **_JIT)
+    def rhs_in_place(i, x, th, env, f_out):
+        f, L = rhs(i, x, th, env)
+        f_out[:] = f
+        return L
+
+    @numba.njit(inline="always", **_JIT)
+    def jac_in_place(i, x, th, env, fx, fp, lx, lp):
+        a, b, c, d = jac(i, x, th, env)
+        fx[:] = a
+        fp[:] = b
+        lx[:] = c
+        lp[:] = d
+
+    return rhs_in_place, jac_in_place
 
 
 def _probe_theta(lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
@@ -330,8 +416,8 @@ def check_model(model: CompiledModel, problem, x: np.ndarray, rtol: float = 1e-8
         th = _probe_theta(problem.params_lower[off[i] : off[i + 1]], problem.params_upper[off[i] : off[i + 1]])
         p = th.shape[0]
         try:
-            f, L = model.rhs(i, xc.copy(), th.copy(), env)
-            fx, fp, lx, lp = model.jac(i, xc.copy(), th.copy(), env)
+            f, L = model.rhs_values(i, xc.copy(), th.copy(), env)
+            fx, fp, lx, lp = model.jac_values(i, xc.copy(), th.copy(), env)
         except Exception as exc:  # numba typing errors and the model's own exceptions
             raise ProblemDefinitionError(f"compiled model {model.name!r} failed on interval {i}: {exc}") from exc
         got = {"f": f, "L": L, "df/dx": fx, "df/dtheta": fp, "dL/dx": lx, "dL/dtheta": lp}

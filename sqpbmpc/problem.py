@@ -731,17 +731,22 @@ class SwitchedProblem:
     # ------------------------------------------------------------ evaluation
     # An arithmetic error raised by user code (OverflowError of Python floats, math.exp, ...)
     # is a non-finite simulation like an inf, and reported the same way.
-    def _rhs(self, i, x, th, env):
+    # The narrow functions of the kernels (sqpbmpc.simulate, sqpbmpc.adjoint), in Python.
+    def _rhs(self, i, x, th, env, f_out):
         try:
-            return self._behaviors[i].dynamics(x, th), float(self._running[i].fun(x, th, env))
+            f_out[:] = self._behaviors[i].dynamics(x, th)
+            return float(self._running[i].fun(x, th, env))
         except ArithmeticError as exc:
             raise SimulationError(f"interval {i} ({self._behaviors[i].name}) raised {exc!r}", interval=i) from exc
 
-    def _jac(self, i, x, th, env):
+    def _jac(self, i, x, th, env, fx, fp, lx, lp):
         b = self._behaviors[i]
         c = self._running[i]
         try:
-            return b.jac_x(x, th), b.jac_params(x, th), c.grad_x(x, th, env), c.grad_params(x, th, env)
+            fx[:] = b.jac_x(x, th)
+            fp[:] = b.jac_params(x, th)
+            lx[:] = c.grad_x(x, th, env)
+            lp[:] = c.grad_params(x, th, env)
         except ArithmeticError as exc:
             raise SimulationError(f"interval {i} ({b.name}) raised {exc!r}", interval=i) from exc
 

@@ -20,8 +20,9 @@ with :math:`c = (0, \tfrac12, \tfrac12, 1)` and
 :math:`b = (\tfrac16, \tfrac13, \tfrac13, \tfrac16)`.
 
 The kernel below is plain loops over preallocated arrays calling one narrow
-interface, ``rhs(i, x, theta_i, env) -> (f_i, L_i)``, so the same source runs in
-the interpreter or compiled.
+interface, ``rhs(i, x, theta_i, env, f_out) -> L_i``, which writes
+:math:`f_i` into the (zero-filled) stage slot ``f_out``, so the same source runs in
+the interpreter or compiled, and allocates nothing per stage.
 """
 
 from __future__ import annotations
@@ -54,8 +55,10 @@ def rk4_forward(x0, dur, K, th, off, env, rhs):
     env : object
         Environment data handed to ``rhs``.
     rhs : callable
-        ``rhs(i, x, theta_i, env) -> (f, L)``; it must not modify its arguments
-        (``x`` is a view of ``stages``).
+        ``rhs(i, x, theta_i, env, f_out) -> L``: writes :math:`f_i(x, \\theta_i)`
+        into ``f_out`` (shape ``(n,)``, zero-filled on entry) and returns
+        :math:`L_i`; it must not modify its other arguments (``x`` is a view of
+        ``stages``).
 
     Returns
     -------
@@ -96,8 +99,10 @@ def rk4_forward(x0, dur, K, th, off, env, rhs):
                 xj = stages[s, j]  # X_j = x_k + c_j dt k_{j-1}
                 for m in range(n):
                     xj[m] = x[m] if j == 0 else x[m] + (RK4_C[j] * dt) * kf[s, j - 1, m]
-                fj, lj = rhs(i, xj, thi, env)
-                kf[s, j] = fj
+                fj = kf[s, j]
+                for m in range(n):
+                    fj[m] = 0.0
+                lj = rhs(i, xj, thi, env, fj)
                 kl[s, j] = lj
                 qinc += RK4_B[j] * lj
             xnew = xs[s + 1]  # x_{k+1} = x_k + dt sum_j b_j k_j

@@ -114,8 +114,8 @@ def test_model_functions_agree_with_python_objects(name, rng):
         th = rng.uniform(lb, ub)[:2 if name == "navigation" else 4]
         env = rng.uniform(-5, 5, size=(rng.integers(0, 17), 2))
         b, c = P.behaviors[0], P.running_costs[0]
-        f, L = model.rhs(0, x, th, env)
-        fx, fp, lx, lp = model.jac(0, x, th, env)
+        f, L = model.rhs_values(0, x, th, env)
+        fx, fp, lx, lp = model.jac_values(0, x, th, env)
         for got, want in ((f, b.dynamics(x, th)), (L, c.fun(x, th, env)), (fx, b.jac_x(x, th)),
                           (fp, b.jac_params(x, th)), (lx, c.grad_x(x, th, env)), (lp, c.grad_params(x, th, env))):
             want = np.asarray(want, dtype=float)
@@ -195,6 +195,36 @@ def test_compiled_custom_model_matches_plain(blowup, rng):
         theta = [[rng.uniform(0, 1)], [rng.uniform(0, 0.2)]]
         tau = [rng.uniform(0, 4)]
         _assert_same(_evaluate(Pc, [0.8], 0.0, theta, tau, None), _evaluate(Pp, [0.8], 0.0, theta, tau, None))
+
+
+def test_returning_and_in_place_models_give_the_same_numbers(blowup, rng):
+    """The two forms of the model contract drive the same kernels: identical evaluations."""
+    model, build, calm, cubic = blowup
+
+    @numba.njit(error_model="numpy")
+    def rhs(i, x, th, env, f):
+        f[0] = -x[0] if i == 0 else th[0] * x[0] ** 3
+        return np.nan if th[0] < 0.0 else 0.0
+
+    @numba.njit(error_model="numpy")
+    def jac(i, x, th, env, fx, fp, lx, lp):  # lx, lp stay as handed over: zero
+        fx[0, 0] = -1.0 if i == 0 else 3.0 * th[0] * x[0] ** 2
+        fp[0, 0] = 0.0 if i == 0 else x[0] ** 3
+
+    in_place = CompiledModel(rhs, jac, name="blow-up, in place", in_place=True)
+    assert in_place.in_place and not model.in_place
+    Pr = build(True)
+    Pi = sqpbmpc.SwitchedProblem([calm, cubic], Pr.running_costs[0], Pr.terminal_cost, 4.0, steps_per_interval=40,
+                                 compiled=in_place)
+    for _ in range(5):
+        theta = [[rng.uniform(0, 1)], [rng.uniform(0, 0.2)]]
+        tau = [rng.uniform(0, 4)]
+        er, ei = (_evaluate(P, [0.8], 0.0, theta, tau, None) for P in (Pr, Pi))
+        assert er.fun == ei.fun
+        np.testing.assert_array_equal(er.grad, ei.grad)
+    x, th = np.array([0.7]), np.array([0.3])
+    for got, want in zip(in_place.jac_values(1, x, th, model.empty_env), model.jac_values(1, x, th, model.empty_env)):
+        np.testing.assert_array_equal(got, want)
 
 
 def test_model_that_disagrees_is_rejected(blowup):
