@@ -327,11 +327,15 @@ class _SameStates(MPCController):
         super().__init__(sc.problem, sc.dt, qp_solver=qp_solver, theta0=sc.theta0)
         self.ipopt = ipopt
         self.pairs = []
+        self.times = []
 
     def optimize(self, x, t, theta, tau, env, hessian, options):
+        tic = time.perf_counter()
         ours = super().optimize(x, t, theta, tau, env, hessian, options)
+        mid = time.perf_counter()
         theirs = self.ipopt.solve(x, t, theta, tau, env)
         self.pairs.append((ours.fun, theirs.fun))
+        self.times.append((mid - tic, time.perf_counter() - mid))
         # IPOPT's plan drives the loop; our BFGS matrix carries on to our next step.
         return dataclasses.replace(theirs, hessian=ours.hessian)
 
@@ -342,7 +346,9 @@ def _bench_casadi_same_states(rep: BenchReport, qp_solver: str, casadi_baseline)
 
     rep.add("### Each step from the same state and warm start")
     rep.add("Along IPOPT's own closed loop, every step is also solved by sqpbmpc (default MPC options) from the "
-            "same state, sensor scan and warm start; the table compares the two plans' costs J of that step.")
+            "same state, sensor scan and warm start, one right after the other; the table compares the two plans' "
+            "costs J of that step and the two solve times (the optimizer calls alone, the cold first step "
+            "left out).")
     rep.add()
     rows = []
     for key, label, sc, dur in (("orbit", "orbit N=2", orbit_problem(2), 20.0),
@@ -353,11 +359,14 @@ def _bench_casadi_same_states(rep: BenchReport, qp_solver: str, casadi_baseline)
         ours, theirs = np.array(ctl.pairs).T
         ok = np.isfinite(ours) & np.isfinite(theirs)
         excess = ours[ok] / theirs[ok] - 1.0
+        t_ours, t_theirs = (1e3 * np.median(v) for v in np.array(ctl.times[1:]).T)
         rep.figures[f"same_state_median_excess_{key}"] = float(np.median(excess))
+        rep.figures[f"same_state_speedup_{key}"] = float(t_theirs / t_ours)
         rows.append([label, int(ok.sum()), f"{np.median(excess):+.1e}", f"{np.percentile(excess, 90):+.1e}",
-                     f"{excess.max():+.1e}", f"{excess.min():+.1e}", f"{np.mean(excess <= 1e-9):.0%}"])
-    rep.table(["problem", "steps", "median J_ours/J_IPOPT - 1", "p90", "max", "min", "steps with J_ours <= J_IPOPT"],
-              rows)
+                     f"{excess.max():+.1e}", f"{excess.min():+.1e}", f"{np.mean(excess <= 1e-9):.0%}",
+                     f"{t_ours:.2f}", f"{t_theirs:.2f}", f"{t_theirs / t_ours:.1f}x"])
+    rep.table(["problem", "steps", "median J_ours/J_IPOPT - 1", "p90", "max", "min", "steps with J_ours <= J_IPOPT",
+               "sqpbmpc median (ms)", "IPOPT median (ms)", "speed-up"], rows)
 
 
 def run_benchmarks(quick: bool = False, qp_solver: str = DEFAULT_QP_SOLVER, echo: Callable[[str], Any] = print,
