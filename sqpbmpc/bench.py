@@ -33,8 +33,13 @@ TARGETS = (
     ("orbit_step_p90_ms", "MPC step, orbit N=2 warm: p90 <= 15 ms", 15.0),
     ("navigation_step_median_ms", "MPC step, navigation N=2: median <= 3 ms", 3.0),
     ("gradient_over_cost", "one gradient <= 4 cost evaluations (orbit N=2)", 4.0),
-    ("casadi_speedup_orbit", "at least 10x faster per MPC step than CasADi + IPOPT (orbit N=2)", 10.0),
-    ("casadi_speedup_navigation", "at least 10x faster per MPC step than CasADi + IPOPT (navigation N=2)", 10.0),
+    ("casadi_speedup_orbit", "at least 10x faster per MPC step than CasADi + IPOPT, closed loops (orbit N=2)", 10.0),
+    ("casadi_speedup_navigation",
+     "at least 10x faster per MPC step than CasADi + IPOPT, closed loops (navigation N=2)", 10.0),
+    ("same_state_speedup_orbit",
+     "at least 10x faster per MPC step than CasADi + IPOPT, same steps back to back (orbit N=2)", 10.0),
+    ("same_state_speedup_navigation",
+     "at least 10x faster per MPC step than CasADi + IPOPT, same steps back to back (navigation N=2)", 10.0),
 )
 
 
@@ -253,6 +258,18 @@ def _bench_mpc(rep: BenchReport, quick: bool, qp_solver: str) -> None:
     rep.table(["problem", "N", "steps", "median (ms)", "p90 (ms)", "max (ms)", "median SQP iters"], rows)
 
 
+def _both_closed_loops(sc, qp_solver, casadi_baseline, duration, repeats):
+    """Our closed loop and IPOPT's, ``repeats`` times alternately: pooled step times and one log of each."""
+    ours, theirs = [], []
+    for _ in range(repeats):
+        st, log_ours = _closed_loop_steps(sc, qp_solver, duration)
+        log_c = simulate_closed_loop(casadi_baseline.CasadiController(sc), sc.x0, 0.0, duration, sc.sense,
+                                     sc.clearance, sc.robot_radius, stop=_goal_stop(sc), keep_plans=False)
+        ours.append(st)
+        theirs.append(log_c.column("solve_time")[1:])
+    return np.concatenate(ours), log_ours, np.concatenate(theirs), log_c
+
+
 def _bench_casadi(rep: BenchReport, quick: bool, qp_solver: str) -> None:
     rep.add("## Against CasADi + IPOPT (same horizon, discretization and warm start)")
     try:
@@ -267,16 +284,16 @@ def _bench_casadi(rep: BenchReport, quick: bool, qp_solver: str) -> None:
         return
     from problems import navigation_problem, orbit_problem
 
+    repeats = 1 if quick else 3
+    rep.add(f"Each closed loop is run {repeats} time(s) by each method, alternately, and the medians pool "
+            "the warm-started steps of all runs: one of our closed loops takes a fraction of a second, so a "
+            "pause of the machine would otherwise move its median more than IPOPT's.")
+    rep.add()
     rows = []
     for key, label, build, dur in (("orbit", "orbit N=2", lambda: orbit_problem(2), 6.0 if quick else 20.0),
                                    ("navigation", "navigation forest N=2", lambda: navigation_problem("forest", 2),
                                     6.0 if quick else 60.0)):
-        sc = build()
-        ours, log_ours = _closed_loop_steps(sc, qp_solver, dur)
-        ctl = casadi_baseline.CasadiController(sc)
-        log_c = simulate_closed_loop(ctl, sc.x0, 0.0, dur, sc.sense, sc.clearance, sc.robot_radius,
-                                     stop=_goal_stop(sc), keep_plans=False)
-        theirs = log_c.column("solve_time")[1:]
+        ours, log_ours, theirs, log_c = _both_closed_loops(build(), qp_solver, casadi_baseline, dur, repeats)
         failed = int(np.sum(~log_c.column("ok")))
         speed = np.median(theirs) / np.median(ours)
         rep.figures[f"casadi_speedup_{key}"] = float(speed)
@@ -302,11 +319,8 @@ def _bench_casadi_environments(rep: BenchReport, qp_solver: str, casadi_baseline
     rep.add()
     rows, speed, ratio = [], [], []
     for env in ENVIRONMENTS:
-        sc = navigation_problem(env, 2)
-        ours, log_ours = _closed_loop_steps(sc, qp_solver, 60.0)
-        log_c = simulate_closed_loop(casadi_baseline.CasadiController(sc), sc.x0, 0.0, 60.0, sc.sense,
-                                     sc.clearance, sc.robot_radius, stop=_goal_stop(sc), keep_plans=False)
-        theirs = log_c.column("solve_time")[1:]
+        ours, log_ours, theirs, log_c = _both_closed_loops(navigation_problem(env, 2), qp_solver, casadi_baseline,
+                                                           60.0, 1)
         speed.append(np.median(theirs) / np.median(ours))
         ratio.append(log_ours.closed_loop_cost / log_c.closed_loop_cost)
         rows.append([env, f"{1e3 * np.median(ours):.2f}", f"{1e3 * np.median(theirs):.2f}", f"{speed[-1]:.1f}x",
@@ -409,7 +423,7 @@ def run_benchmarks(quick: bool = False, qp_solver: str = DEFAULT_QP_SOLVER, echo
         if v is None:
             rows.append([text, "not measured", "-"])
             continue
-        met = v >= limit if key.startswith("casadi_speedup") else v <= limit
+        met = v >= limit if "speedup" in key else v <= limit
         rows.append([text, f"{v:.2f}", "met" if met else "**not met**"])
     for key in ("orbit", "navigation"):
         r = rep.figures.get(f"casadi_cost_ratio_{key}")
