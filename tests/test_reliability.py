@@ -148,3 +148,25 @@ def test_every_writer_goes_through_the_atomic_helpers():
             if _WRITE.search(line.split("#")[0]):
                 offenders.append(f"{path.relative_to(ROOT)}:{no}: {line.strip()}")
     assert not offenders, "\n".join(offenders)
+
+
+def test_atomic_write_syncs_the_file_and_then_its_folder(tmp_path, monkeypatch):
+    """Durable on POSIX: the data is synced before the rename, the folder after it."""
+    import os
+
+    from sqpbmpc.experiments import io as sio
+
+    synced = []
+    real_fsync = os.fsync
+
+    def spy(fd):
+        synced.append(os.path.isdir(f"/proc/self/fd/{fd}") if os.path.exists("/proc/self/fd") else None)
+        real_fsync(fd)
+
+    monkeypatch.setattr(sio.os, "fsync", spy)
+    target = tmp_path / "out" / "report.md"
+    sio.atomic_write_text(target, "hello\n")
+    assert target.read_text() == "hello\n"
+    if os.name == "posix" and os.path.exists("/proc/self/fd"):
+        assert synced == [False, True]  # the temporary file, then the folder
+    assert not [p for p in target.parent.iterdir() if p.name.endswith(".tmp")]

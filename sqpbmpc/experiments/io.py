@@ -32,10 +32,30 @@ def _atomic_write(path: Path, data: bytes) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make a rename in ``folder`` durable (POSIX; a no-op where folders cannot be opened or synced)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:  # e.g. Windows, where a folder cannot be opened this way
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # file systems that do not sync folders
+        pass
+    finally:
+        os.close(fd)
 
 
 def atomic_write_text(path, text: str) -> None:
-    """Write ``text`` so that ``path`` holds either the old or the whole new content, never a part."""
+    """Write ``text`` so that ``path`` holds either the old or the whole new content, never a part.
+
+    The content goes to a temporary file in the same folder, which is synced
+    and renamed over ``path``; then the folder is synced, so that the rename
+    survives a power loss too.
+    """
     _atomic_write(Path(path), text.encode("utf-8"))
 
 
