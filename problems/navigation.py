@@ -429,11 +429,22 @@ def clearance_constraint(margin: float, join: float = 0.8, rho: float = 200.0) -
         KS sharpness (1/m^2).
     """
 
+    cache: dict = {}
+
+    def segments(pts):
+        """The scan's segments ``a``, ``ab = b - a``, ``|ab|^2`` and where it is positive, built once per scan."""
+        pts = np.asarray(pts, dtype=float)
+        key = (pts.shape, pts.tobytes())
+        if cache.get("key") != key:  # one scan per MPC step, and every node of every plan uses it
+            a, b = scan_segments(pts, join)
+            ab = b - a
+            L2 = np.einsum("ij,ij->i", ab, ab)
+            cache.update(key=key, seg=(a, ab, L2 > 0, np.where(L2 > 0, L2, 1.0)))
+        return cache["seg"]
+
     def nearest(x, pts):
-        a, b = scan_segments(pts, join)
-        ab = b - a
-        L2 = np.einsum("ij,ij->i", ab, ab)
-        t = np.where(L2 > 0, np.einsum("ij,ij->i", x[:2] - a, ab) / np.where(L2 > 0, L2, 1.0), 0.0)
+        a, ab, proper, L2 = segments(pts)
+        t = np.where(proper, np.einsum("ij,ij->i", x[:2] - a, ab) / L2, 0.0)
         return a + np.clip(t, 0.0, 1.0)[:, None] * ab
 
     def c(x, theta, pts):
@@ -449,7 +460,7 @@ def clearance_constraint(margin: float, join: float = 0.8, rho: float = 200.0) -
         return np.column_stack((-2.0 * d, np.zeros((len(d), x.shape[0] - 2))))
 
     def c_theta(x, theta, pts):
-        n = 1 if pts is None or not len(pts) else len(scan_segments(pts, join)[0])
+        n = 1 if pts is None or not len(pts) else len(segments(pts)[0])
         return np.zeros((n, theta.shape[0]))
 
     return PathConstraint(c, c_x, c_theta, rho=rho, name=f"clearance {margin:g} m")

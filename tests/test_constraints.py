@@ -227,3 +227,30 @@ def test_experiment_variants_build_and_keep_their_linear_constraints(problem):
             assert r["ok"] and ctl.plan_is_valid(r["t"], r["plan_theta"], r["tau"]), (var.name, r["message"])
             z = np.concatenate((np.concatenate(r["plan_theta"]), r["tau"] - r["t"]))
             assert P.constraints.row_violation(z) <= 1e-12, var.name
+
+
+def test_clearance_constraint_derivatives_and_scan_cache(rng):
+    """Values and x-Jacobian of the clearance constraint against central differences, scan after scan.
+
+    The constraint keeps the segments of the last scan it saw; a new scan (even one
+    changed in place) must give the values of a fresh constraint.
+    """
+    from problems.navigation import ENVIRONMENTS, range_scan
+
+    shared = clearance_constraint(0.45)
+    env = ENVIRONMENTS["forest"]
+    scan = None
+    for k in range(12):
+        x = np.array([rng.uniform(0.0, 9.0), rng.uniform(-2.0, 2.0), rng.uniform(-np.pi, np.pi)])
+        if k % 3 == 2 and scan is not None and len(scan):
+            scan[0] += 0.05  # changed in place
+        else:
+            scan = range_scan(env, x)
+        th = np.array([1.0, 0.2])
+        fresh = clearance_constraint(0.45)
+        np.testing.assert_array_equal(shared.values(x, th, scan), fresh.values(x, th, scan))
+        J = shared.jac_x(x, th, scan)
+        h = 1e-6
+        fd = np.column_stack([(shared.values(x + h * e, th, scan) - shared.values(x - h * e, th, scan)) / (2 * h)
+                              for e in np.eye(3)])
+        np.testing.assert_allclose(J, fd, atol=1e-6)
