@@ -442,25 +442,27 @@ def clearance_constraint(margin: float, join: float = 0.8, rho: float = 200.0) -
             cache.update(key=key, seg=(a, ab, L2 > 0, np.where(L2 > 0, L2, 1.0)))
         return cache["seg"]
 
-    def nearest(x, pts):
+    def offsets(X, pts):
+        """``p - q`` for every node and segment, ``q`` the segment's point nearest to the node's ``p``: (K, S, 2)."""
         a, ab, proper, L2 = segments(pts)
-        t = np.where(proper, np.einsum("ij,ij->i", x[:2] - a, ab) / L2, 0.0)
-        return a + np.clip(t, 0.0, 1.0)[:, None] * ab
+        p = X[:, None, :2]
+        t = np.where(proper, np.einsum("ksi,si->ks", p - a, ab) / L2, 0.0)
+        return p - (a + np.clip(t, 0.0, 1.0)[:, :, None] * ab)
 
-    def c(x, theta, pts):
+    def c(X, Theta, pts):
         if pts is None or not len(pts):
-            return np.array([-margin**2])
-        d = x[:2] - nearest(x, pts)
-        return margin**2 - np.einsum("ij,ij->i", d, d)
+            return np.full((X.shape[0], 1), -margin**2)
+        d = offsets(X, pts)
+        return margin**2 - np.einsum("ksi,ksi->ks", d, d)
 
-    def c_x(x, theta, pts):
+    def c_x(X, Theta, pts):
         if pts is None or not len(pts):
-            return np.zeros((1, x.shape[0]))
-        d = x[:2] - nearest(x, pts)
-        return np.column_stack((-2.0 * d, np.zeros((len(d), x.shape[0] - 2))))
+            return np.zeros((X.shape[0], 1, X.shape[1]))
+        d = offsets(X, pts)
+        return np.concatenate((-2.0 * d, np.zeros(d.shape[:2] + (X.shape[1] - 2,))), axis=2)
 
-    def c_theta(x, theta, pts):
-        n = 1 if pts is None or not len(pts) else len(segments(pts)[0])
-        return np.zeros((n, theta.shape[0]))
+    def c_theta(X, Theta, pts):
+        m = 1 if pts is None or not len(pts) else len(segments(pts)[0])
+        return np.zeros((X.shape[0], m, Theta.shape[1]))
 
-    return PathConstraint(c, c_x, c_theta, rho=rho, name=f"clearance {margin:g} m")
+    return PathConstraint(c, c_x, c_theta, rho=rho, name=f"clearance {margin:g} m", vectorized=True)

@@ -46,7 +46,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .derivatives import fd_jacobian
+from .derivatives import fd_jacobian, fd_row_jacobians
 from .exceptions import ProblemDefinitionError
 
 __all__ = [
@@ -216,15 +216,25 @@ class PathConstraint:
     Attributes
     ----------
     fun : callable
-        ``c(x, theta, env) -> float or ndarray (m,)``.
+        ``c(x, theta, env) -> float or ndarray (m,)``; with ``vectorized``,
+        ``c(X, Theta, env) -> ndarray (K,) or (K, m)`` for the ``K`` nodes of a
+        plan at once (row ``k`` of ``X`` a node's state, of ``Theta`` the
+        parameters of its interval).
     grad_x : callable or None
-        ``(x, theta, env) -> ndarray (m, n)``; central differences when omitted.
+        ``(x, theta, env) -> ndarray (m, n)`` (vectorized: ``(K, m, n)``);
+        central differences when omitted.
     grad_params : callable or None
-        ``(x, theta, env) -> ndarray (m, p)``; central differences when omitted.
+        ``(x, theta, env) -> ndarray (m, p)`` (vectorized: ``(K, m, p)``);
+        central differences when omitted.
     rho : float
         KS aggregation sharpness :math:`\\rho` (in the units of ``1 / c``).
     name : str
         Label.
+    vectorized : bool, default False
+        Whether the functions take all nodes at once: one call per plan
+        instead of one per node, which is much faster for constraints written
+        with array operations. Needs every interval to have the same number
+        of parameters.
     """
 
     fun: Callable
@@ -232,23 +242,60 @@ class PathConstraint:
     grad_params: Callable | None = None
     rho: float = 50.0
     name: str = "path"
+    vectorized: bool = False
 
     def __post_init__(self):
         if not self.rho > 0:
             raise ProblemDefinitionError(f"path constraint {self.name}: rho must be > 0")
 
+    # One node: (x, theta) -> values (m,), Jacobians (m, n) and (m, p).
     def values(self, x, theta, env) -> np.ndarray:
+        if self.vectorized:
+            return self.node_values(np.atleast_2d(x), [theta], np.zeros(1, dtype=np.int64), env)[0]
         return np.atleast_1d(np.asarray(self.fun(x, theta, env), dtype=float))
 
     def jac_x(self, x, theta, env) -> np.ndarray:
+        if self.vectorized:
+            return self.node_jacobians(np.atleast_2d(x), [theta], np.zeros(1, dtype=np.int64), env)[0][0]
         if self.grad_x is not None:
             return np.atleast_2d(np.asarray(self.grad_x(x, theta, env), dtype=float))
         return fd_jacobian(lambda y: self.values(y, theta, env), x)
 
     def jac_params(self, x, theta, env) -> np.ndarray:
+        if self.vectorized:
+            return self.node_jacobians(np.atleast_2d(x), [theta], np.zeros(1, dtype=np.int64), env)[1][0][0]
         if self.grad_params is not None:
             return np.atleast_2d(np.asarray(self.grad_params(x, theta, env), dtype=float)).reshape(-1, theta.size)
         return fd_jacobian(lambda p: self.values(x, p, env), theta)
+
+    # All nodes of a plan: X (K, n), node k in interval interval[k] with parameters thetas[interval[k]].
+    def node_values(self, X, thetas, interval, env) -> np.ndarray:
+        """The values at ``K`` nodes, shape ``(K, m)``."""
+        K = X.shape[0]
+        if self.vectorized:
+            return np.asarray(self.fun(X, np.asarray(thetas, dtype=float)[interval], env), dtype=float).reshape(K, -1)
+        return np.array([self.values(X[k], thetas[interval[k]], env) for k in range(K)]).reshape(K, -1)
+
+    def node_jacobians(self, X, thetas, interval, env) -> tuple[np.ndarray, list]:
+        """``dc/dx`` at ``K`` nodes, shape ``(K, m, n)``, and per interval ``i`` the
+        ``dc/dtheta_i`` of its nodes, shape ``(K_i, m, p_i)``."""
+        K, n = X.shape
+        if self.vectorized:
+            Th = np.asarray(thetas, dtype=float)[interval]
+            m = self.node_values(X, thetas, interval, env).shape[1]
+            if self.grad_x is not None:
+                Jx = np.asarray(self.grad_x(X, Th, env), dtype=float).reshape(K, m, n)
+            else:
+                Jx = fd_row_jacobians(lambda Y: self.fun(Y, Th, env), X).reshape(K, m, n)
+            if self.grad_params is not None:
+                Jp = np.asarray(self.grad_params(X, Th, env), dtype=float).reshape(K, m, Th.shape[1])
+            else:
+                Jp = fd_row_jacobians(lambda P: self.fun(X, P, env), Th).reshape(K, m, Th.shape[1])
+            return Jx, [Jp[interval == i] for i in range(len(thetas))]
+        Jx = np.array([self.jac_x(X[k], thetas[interval[k]], env) for k in range(K)]).reshape(K, -1, n)
+        Jp = [np.array([self.jac_params(X[k], th, env) for k in np.nonzero(interval == i)[0]]).reshape(
+            -1, Jx.shape[1], th.shape[0]) for i, th in enumerate(thetas)]
+        return Jx, Jp
 
 
 @dataclass(frozen=True)
@@ -351,6 +398,10 @@ def compile_constraints(constraints, layout, lower: np.ndarray, upper: np.ndarra
             lo.extend(c.lower)
             hi.extend(c.upper)
         elif isinstance(c, (TerminalConstraint, PathConstraint)):
+            if isinstance(c, PathConstraint) and c.vectorized and len(set(layout.n_params)) > 1:
+                raise ProblemDefinitionError(
+                    f"path constraint {c.name}: vectorized functions need every interval to have the same "
+                    f"number of parameters, got {list(layout.n_params)}")
             nonlinear.append(c)
         else:
             raise ProblemDefinitionError(f"unknown constraint {c!r}")

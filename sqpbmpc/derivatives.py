@@ -27,7 +27,7 @@ import numpy as np
 
 from .exceptions import InvalidArgumentError
 
-__all__ = ["fd_jacobian", "fd_gradient", "check_derivatives", "DerivativeCheck"]
+__all__ = ["fd_jacobian", "fd_row_jacobians", "fd_gradient", "check_derivatives", "DerivativeCheck"]
 
 _STEP = np.finfo(float).eps ** (1.0 / 3.0)
 
@@ -66,6 +66,35 @@ def fd_jacobian(fun: Callable[..., np.ndarray], x: np.ndarray, *args) -> np.ndar
         m = np.asarray(fun(x, *args), dtype=float).reshape(-1).shape[0]
         return np.zeros((m, 0))
     return np.stack([np.reshape(c, -1) for c in cols], axis=1)
+
+
+def fd_row_jacobians(fun: Callable[..., np.ndarray], X: np.ndarray, *args) -> np.ndarray:
+    """Central-difference Jacobians of a row-wise function, all rows at once.
+
+    For ``fun(X, *args) -> ndarray (K, m)`` whose row ``k`` depends on ``X[k]``
+    only (a function evaluated at ``K`` points in one call), the Jacobian of
+    every row with respect to its own point, with the step rule of
+    :func:`fd_jacobian` applied per element: ``2 k`` calls of ``fun`` for
+    ``X`` of shape ``(K, k)``.
+
+    Returns
+    -------
+    ndarray, shape (K, m, k)
+    """
+    X = np.asarray(X, dtype=float)
+    K, k = X.shape
+    m = np.asarray(fun(X, *args), dtype=float).reshape(K, -1).shape[1]
+    out = np.zeros((K, m, k))
+    Xp = X.copy()
+    for j in range(k):
+        h = _STEP * np.maximum(1.0, np.abs(X[:, j]))
+        Xp[:, j] = X[:, j] + h
+        fp = np.asarray(fun(Xp, *args), dtype=float).reshape(K, m)
+        Xp[:, j] = X[:, j] - h
+        fm = np.asarray(fun(Xp, *args), dtype=float).reshape(K, m)
+        Xp[:, j] = X[:, j]
+        out[:, :, j] = (fp - fm) / (2.0 * h[:, None])
+    return out
 
 
 def fd_gradient(fun: Callable[..., float], x: np.ndarray, *args) -> np.ndarray:

@@ -622,22 +622,23 @@ class SwitchedProblem:
                         _, gth, gdur = ev._backward(gj, 0.0)
                         rows.append(np.concatenate((gth, gdur[:-1] - gdur[1:])))
                 continue
-            nodes = range(1, traj.x.shape[0])
-            thetas = ev._thetas
-            cv = np.array([c.values(traj.x[k], thetas[traj.interval[k]], env) for k in nodes])
+            X, iv = traj.x[1:], traj.interval[1:]  # the nodes after t0
+            cv = c.node_values(X, ev._thetas, iv, env)
             cmax = float(cv.max())
             w = np.exp(c.rho * (cv - cmax))
             total = w.sum()
             vals.append(cmax + np.log(total) / c.rho)
             if jacobian:
                 w /= total
+                Jx, Jp = c.node_jacobians(X, ev._thetas, iv, env)
                 src = np.zeros((traj.x.shape[0], n))
                 gth_direct = np.zeros(lay.n_theta)
-                for k, wk in zip(nodes, w):
-                    i = traj.interval[k]
-                    src[k] = wk @ c.jac_x(traj.x[k], thetas[i], env)
+                for k in range(X.shape[0]):  # node by node: sums in a fixed order, whatever the batch
+                    src[k + 1] = w[k] @ Jx[k]
+                for i, Jpi in enumerate(Jp):
                     if lay.n_params[i]:
-                        gth_direct[self._off[i]:self._off[i + 1]] += wk @ c.jac_params(traj.x[k], thetas[i], env)
+                        for wk, J in zip(w[iv == i], Jpi):
+                            gth_direct[self._off[i]:self._off[i + 1]] += wk @ J
                 _, gth, gdur = ev._backward(np.zeros(n), 0.0, src)
                 rows.append(np.concatenate((gth + gth_direct, gdur[:-1] - gdur[1:])))
         h = np.array(vals, dtype=float)

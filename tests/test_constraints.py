@@ -254,3 +254,56 @@ def test_clearance_constraint_derivatives_and_scan_cache(rng):
         fd = np.column_stack([(shared.values(x + h * e, th, scan) - shared.values(x - h * e, th, scan)) / (2 * h)
                               for e in np.eye(3)])
         np.testing.assert_allclose(J, fd, atol=1e-6)
+
+
+def test_vectorized_path_constraint_matches_node_by_node(rng):
+    """The same constraint written for one node and for all nodes: equal values and Jacobians over z."""
+    margin = 0.6
+
+    def c_all(X, Th, pts):
+        d = X[:, None, :2] - pts[None]
+        return margin**2 - np.sum(d**2, axis=2) + 0.1 * Th[:, :1]  # a parameter term, so dc/dtheta != 0
+
+    def cx_all(X, Th, pts):
+        d = X[:, None, :2] - pts[None]
+        return np.concatenate((-2 * d, np.zeros(d.shape[:2] + (1,))), axis=2)
+
+    def cp_all(X, Th, pts):
+        J = np.zeros((X.shape[0], len(pts), Th.shape[1]))
+        J[:, :, 0] = 0.1
+        return J
+
+    node = PathConstraint(lambda x, th, pts: c_all(x[None], th[None], pts)[0],
+                          lambda x, th, pts: cx_all(x[None], th[None], pts)[0],
+                          lambda x, th, pts: cp_all(x[None], th[None], pts)[0], rho=20.0)
+    forms = {"node": node,
+             "vectorized": PathConstraint(c_all, cx_all, cp_all, rho=20.0, vectorized=True),
+             "vectorized, by differences": PathConstraint(c_all, rho=20.0, vectorized=True)}
+    x0 = np.array([2.0, 0.1, 0.2])
+    sc = navigation_problem("forest", 2, x0=tuple(x0))
+    env = sc.sense(x0)
+    assert len(env)
+    plans = [np.concatenate([rng.uniform([0.2, -1.0], [1.4, 1.0]) for _ in range(3)]
+                            + [np.sort(rng.uniform(0.2, 2.8, 2))]) for _ in range(3)]
+    out = {}
+    for name, con in forms.items():
+        _, P = nav_with([con], N=2)
+        for z in plans:
+            ev = P.evaluate(x0, 0.0, z, env, gradient=True)
+            out.setdefault(name, []).append(P.nonlinear_constraints(ev, env, jacobian=True))
+        if name == "node":
+            fd = _fd_jac(P, x0, z, env)
+            np.testing.assert_allclose(out[name][-1][1], fd, rtol=1e-5, atol=1e-6 * max(1.0, np.abs(fd).max()))
+    for (h0, J0), (h1, J1), (h2, J2) in zip(*out.values()):
+        np.testing.assert_allclose(h1, h0, rtol=1e-14, atol=0)
+        np.testing.assert_allclose(J1, J0, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(J2, J0, rtol=1e-6, atol=1e-8 * np.abs(J0).max())
+        assert np.abs(J0[:, :6]).max() > 0  # the parameter term reaches dh/dtheta
+
+
+def test_vectorized_path_constraint_needs_equal_parameter_counts():
+    b2 = sqpbmpc.Behavior(lambda x, th: th - x, 2)
+    b1 = sqpbmpc.Behavior(lambda x, th: th[0] - x, 1)
+    with pytest.raises(ProblemDefinitionError, match="same number of parameters"):
+        sqpbmpc.SwitchedProblem([b2, b1], lambda x, th, e: 0.0, lambda x, e: float(x @ x), 1.0,
+                                constraints=[PathConstraint(lambda X, Th, e: X[:, 0], vectorized=True)])
