@@ -37,6 +37,8 @@ search; their gradients come from adjoint sweeps of the same simulation:
       e^{\rho (c_{kj} - c_{\max})} \;\ge\; \max_{k,j} c_{kj},
 
   which is conservative by at most :math:`\log(\#\text{terms})/\rho`.
+  Written for one node, the constraint is called node by node; with
+  ``vectorized=True`` it receives all the nodes of a plan in one call.
 """
 
 from __future__ import annotations
