@@ -227,6 +227,22 @@ def test_returning_and_in_place_models_give_the_same_numbers(blowup, rng):
         np.testing.assert_array_equal(got, want)
 
 
+def test_model_declared_in_the_wrong_form_is_rejected(blowup):
+    """Returning functions declared in place (or the reverse) fail at the model check, not in a kernel."""
+    model = blowup[0]
+    wrong = CompiledModel(model.rhs, model.jac, name="declared in place", in_place=True)
+    P = build_like(blowup, wrong)
+    with pytest.raises(ProblemDefinitionError, match="declared in place"):
+        P.cost([0.8], 0.0, [[1.0], [0.1]], [1.0])
+
+
+def build_like(blowup, model):
+    _, build, calm, cubic = blowup
+    P = build(False)
+    return sqpbmpc.SwitchedProblem([calm, cubic], P.running_costs[0], P.terminal_cost, 4.0, steps_per_interval=40,
+                                   compiled=model)
+
+
 def test_model_that_disagrees_is_rejected(blowup):
     _, build, calm, cubic = blowup
     wrong = sqpbmpc.Behavior(lambda x, th: -2.0 * x, 1, name="too fast")
