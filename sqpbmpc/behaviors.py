@@ -43,7 +43,7 @@ from typing import Callable
 import numpy as np
 
 from .exceptions import ProblemDefinitionError
-from .problem import Behavior
+from .problem import Behavior, _positive
 
 __all__ = [
     "unicycle",
@@ -208,17 +208,6 @@ def vector_field_law(field: VectorField) -> FeedbackLaw:
         return np.array([v, w]), ux, uth
 
     return FeedbackLaw(control, jacobians, field.n_params, name=f"follow {field.name}")
-
-
-def _positive(value, name: str) -> float:
-    """A finite positive number, or a :class:`ProblemDefinitionError` naming it."""
-    try:
-        out = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ProblemDefinitionError(f"{name} must be a number, got {value!r}") from exc
-    if not np.isfinite(out) or out <= 0.0:
-        raise ProblemDefinitionError(f"{name} must be finite and > 0, got {value!r}")
-    return out
 
 
 def _fixed_gain(value, name: str) -> float | None:

@@ -134,7 +134,7 @@ class small_kernel:
     def __call__(self, *args):
         impl = self._impl
         if impl is None:
-            impl = self._impl = (_numba().njit(cache=True, nogil=True, error_model="numpy")(self.py_func)
+            impl = self._impl = (_numba().njit(**{**_JIT, "cache": True})(self.py_func)
                                  if numba_available() else self.py_func)
         return impl(*args)
 

@@ -284,15 +284,14 @@ class PathConstraint:
         K, n = X.shape
         if self.vectorized:
             Th = np.asarray(thetas, dtype=float)[interval]
-            m = self.node_values(X, thetas, interval, env).shape[1]
             if self.grad_x is not None:
-                Jx = np.asarray(self.grad_x(X, Th, env), dtype=float).reshape(K, m, n)
+                Jx = np.asarray(self.grad_x(X, Th, env), dtype=float).reshape(K, -1, n)
             else:
-                Jx = fd_row_jacobians(lambda Y: self.fun(Y, Th, env), X).reshape(K, m, n)
+                Jx = fd_row_jacobians(lambda Y: self.fun(Y, Th, env), X)
             if self.grad_params is not None:
-                Jp = np.asarray(self.grad_params(X, Th, env), dtype=float).reshape(K, m, Th.shape[1])
+                Jp = np.asarray(self.grad_params(X, Th, env), dtype=float).reshape(K, Jx.shape[1], Th.shape[1])
             else:
-                Jp = fd_row_jacobians(lambda P: self.fun(X, P, env), Th).reshape(K, m, Th.shape[1])
+                Jp = fd_row_jacobians(lambda P: self.fun(X, P, env), Th)
             return Jx, [Jp[interval == i] for i in range(len(thetas))]
         Jx = np.array([self.jac_x(X[k], thetas[interval[k]], env) for k in range(K)]).reshape(K, -1, n)
         Jp = [np.array([self.jac_params(X[k], th, env) for k in np.nonzero(interval == i)[0]]).reshape(

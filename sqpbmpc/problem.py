@@ -48,6 +48,17 @@ def _check_callable(obj, name: str, optional: bool = False) -> None:
         raise ProblemDefinitionError(f"{name} must be callable, got {type(obj).__name__}")
 
 
+def _positive(value, name: str) -> float:
+    """A finite positive number, or a :class:`ProblemDefinitionError` naming it."""
+    try:
+        out = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ProblemDefinitionError(f"{name} must be a number, got {value!r}") from exc
+    if not np.isfinite(out) or out <= 0.0:
+        raise ProblemDefinitionError(f"{name} must be finite and > 0, got {value!r}")
+    return out
+
+
 class Behavior:
     r"""A parameterized feedback behavior: closed-loop dynamics :math:`\dot x = f(x, \theta)`.
 
@@ -386,13 +397,7 @@ class SwitchedProblem:
             sc = switch_cost if isinstance(switch_cost, SwitchCost) else SwitchCost(switch_cost)
             self._switch = (sc,) * (M - 1)
 
-        try:
-            horizon = float(horizon)
-        except (TypeError, ValueError) as exc:
-            raise ProblemDefinitionError(f"horizon must be a number, got {horizon!r}") from exc
-        if not np.isfinite(horizon) or horizon <= 0.0:
-            raise ProblemDefinitionError(f"horizon must be finite and > 0, got {horizon}")
-        self._horizon = horizon
+        self._horizon = horizon = _positive(horizon, "horizon")
         if (
             isinstance(steps_per_interval, bool)
             or not isinstance(steps_per_interval, (int, np.integer))

@@ -147,30 +147,30 @@ def _project_kernel(z, zlb, zub, n_theta, s_lo, s_hi, snap):
         if v > zub[j]:
             v = zub[j]
         out[j] = v
+    ordered = True
     for k in range(n_theta + 1, n):
-        if out[k] < out[k - 1]:
-            # Pool adjacent violators on the unclipped switch times, then clip.
-            m_max = n - n_theta
-            vals = np.empty(m_max)
-            wts = np.empty(m_max)
-            lens = np.empty(m_max, dtype=np.int64)
-            m = 0
-            for i in range(m_max):
-                vals[m], wts[m], lens[m] = z[n_theta + i], 1.0, 1
-                while m > 0 and vals[m - 1] > vals[m]:
-                    w = wts[m - 1] + wts[m]
-                    vals[m - 1] = (wts[m - 1] * vals[m - 1] + wts[m] * vals[m]) / w
-                    wts[m - 1] = w
-                    lens[m - 1] += lens[m]
-                    m -= 1
-                m += 1
-            i = n_theta
-            for b in range(m):
-                v = min(max(vals[b], s_lo), s_hi)
-                for _ in range(lens[b]):
-                    out[i] = v
-                    i += 1
-            break
+        ordered = ordered and not out[k] < out[k - 1]
+    if not ordered:  # pool adjacent violators on the unclipped switch times, then clip
+        m_max = n - n_theta
+        vals = np.empty(m_max)
+        wts = np.empty(m_max)
+        lens = np.empty(m_max, dtype=np.int64)
+        m = 0
+        for i in range(m_max):
+            vals[m], wts[m], lens[m] = z[n_theta + i], 1.0, 1
+            while m > 0 and vals[m - 1] > vals[m]:
+                w = wts[m - 1] + wts[m]
+                vals[m - 1] = (wts[m - 1] * vals[m - 1] + wts[m] * vals[m]) / w
+                wts[m - 1] = w
+                lens[m - 1] += lens[m]
+                m -= 1
+            m += 1
+        i = n_theta
+        for b in range(m):
+            v = min(max(vals[b], s_lo), s_hi)
+            for _ in range(lens[b]):
+                out[i] = v
+                i += 1
     if snap.shape[0]:
         for j in range(n_theta):
             if out[j] - zlb[j] <= snap[j]:
