@@ -4,8 +4,8 @@ Each module builds a :class:`~sqpbmpc.SwitchedProblem` and what the closed
 loop needs (initial state, initial plan, sensor model, success test) from the
 defaults of ``spec/problems.md``:
 
-- :mod:`problems.orbit`: vector-field following onto a limit cycle (Section III).
-- :mod:`problems.navigation`: constant-velocity arcs among obstacles seen by a
+- :mod:`sqpbmpc.problems.orbit`: vector-field following onto a limit cycle (Section III).
+- :mod:`sqpbmpc.problems.navigation`: constant-velocity arcs among obstacles seen by a
   16-ray range sensor (Section IV).
 """
 

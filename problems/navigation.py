@@ -10,7 +10,7 @@ robot sees only the points :math:`o_k` where its 16 range rays (angles
         + \rho_3 \sum_k e^{-\rho_4 |p - o_k|^2}, \qquad
     \Psi = \tfrac{\rho_5}{2}|p(t_0 + \Delta) - x_g|^2 .
 
-As in :mod:`problems.orbit`, the problem carries the Python objects (the
+As in :mod:`sqpbmpc.problems.orbit`, the problem carries the Python objects (the
 reference, and the plain path) and a numba :class:`~sqpbmpc.CompiledModel`
 (:func:`navigation_model`) with the same formulas for the compiled kernels;
 its environment is the scan, an ``(m, 2)`` float array (``m`` may be 0).

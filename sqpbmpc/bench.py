@@ -67,7 +67,7 @@ class BenchReport:
 
 
 def _scenarios(N: int, env: str = "forest", **over):
-    from problems import navigation_problem, orbit_problem
+    from sqpbmpc.problems import navigation_problem, orbit_problem
 
     return orbit_problem(N, **over), navigation_problem(env, N)
 
@@ -78,7 +78,7 @@ def _plan(sc):
 
 
 def _bench_evaluations(rep: BenchReport, quick: bool) -> None:
-    from problems import navigation_problem, orbit_problem
+    from sqpbmpc.problems import navigation_problem, orbit_problem
 
     rep.add("## Cost and gradient evaluation")
     rows = []
@@ -109,7 +109,7 @@ def _fit(xs, ys):
 
 
 def _bench_scaling(rep: BenchReport, quick: bool) -> None:
-    from problems import orbit_problem
+    from sqpbmpc.problems import orbit_problem
 
     rep.add("## Cost growth of one gradient (orbit, compiled)")
     Ks = np.array([10, 20, 40, 80] if not quick else [10, 40])
@@ -237,7 +237,7 @@ def _closed_loop_steps(sc, qp_solver, duration):
 
 
 def _bench_mpc(rep: BenchReport, quick: bool, qp_solver: str) -> None:
-    from problems import navigation_problem, orbit_problem
+    from sqpbmpc.problems import navigation_problem, orbit_problem
 
     rep.add(f"## MPC step (warm-started, default options, backend {qp_solver})")
     rep.add("Orbit: the whole closed loop; navigation: start to goal. The first (cold) step is left out.")
@@ -282,7 +282,7 @@ def _bench_casadi(rep: BenchReport, quick: bool, qp_solver: str) -> None:
         rep.add(f"Not run: {why}. Install the extra: `pip install 'sqpbmpc[casadi]'`.")
         rep.add()
         return
-    from problems import navigation_problem, orbit_problem
+    from sqpbmpc.problems import navigation_problem, orbit_problem
 
     repeats = 1 if quick else 3
     rep.add(f"Each closed loop is run {repeats} time(s) by each method, alternately, and the medians pool "
@@ -310,7 +310,7 @@ def _bench_casadi(rep: BenchReport, quick: bool, qp_solver: str) -> None:
 
 def _bench_casadi_environments(rep: BenchReport, qp_solver: str, casadi_baseline) -> None:
     """Both controllers' closed loops in every navigation environment (N = 2)."""
-    from problems import ENVIRONMENTS, navigation_problem
+    from sqpbmpc.problems import ENVIRONMENTS, navigation_problem
 
     rep.add("### Navigation in every environment (N = 2)")
     rep.add("A navigation closed loop is decided by its route: which side of an obstacle the first plans pass "
@@ -356,7 +356,7 @@ class _SameStates(MPCController):
 
 def _bench_casadi_same_states(rep: BenchReport, qp_solver: str, casadi_baseline) -> None:
     """Per-step cost of both methods from identical states and warm starts."""
-    from problems import navigation_problem, orbit_problem
+    from sqpbmpc.problems import navigation_problem, orbit_problem
 
     rep.add("### Each step from the same state and warm start")
     rep.add("Along IPOPT's own closed loop, every step is also solved by sqpbmpc (default MPC options) from the "

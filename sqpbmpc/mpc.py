@@ -26,7 +26,7 @@ exactly before it is returned. Faults on the way are recovered and reported in
 (:data:`STEP_FAULTS`):
 
 1. The sensor data pass through ``env_filter`` if one is given (for the
-   navigation problem :func:`problems.navigation.clean_scan` drops non-finite
+   navigation problem :func:`sqpbmpc.problems.navigation.clean_scan` drops non-finite
    and duplicated points). A filter that rejects the data (raises a library
    error) makes the step hold the previous plan.
 2. The SQP runs warm-started. QP failures (a backend that raises, reports no
@@ -175,7 +175,7 @@ class MPCController:
         (``""`` when it changed nothing; otherwise the step reports the fault
         ``"sensor"`` with the note). Raising an :class:`~sqpbmpc.SQPBMPCError`
         rejects the data (the step holds the previous plan). For the navigation
-        problem: :func:`problems.navigation.clean_scan`.
+        problem: :func:`sqpbmpc.problems.navigation.clean_scan`.
 
     Raises
     ------

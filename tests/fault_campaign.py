@@ -66,7 +66,7 @@ from sqpbmpc import (
     simulate_closed_loop,
     solve_sqp,
 )
-from problems import navigation_problem, orbit_problem
+from sqpbmpc.problems import navigation_problem, orbit_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 GENERATED = ROOT / "docs" / "_generated"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from problems import orbit_problem
+from sqpbmpc.problems import orbit_problem
 from sqpbmpc.bench import _SameStates
 from sqpbmpc.closedloop import simulate_closed_loop
 

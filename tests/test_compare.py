@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from problems import navigation_problem, orbit_problem
+from sqpbmpc.problems import navigation_problem, orbit_problem
 from sqpbmpc import SQPOptions
 from sqpbmpc.cli import main
 from sqpbmpc.experiments.compare import (

@@ -8,7 +8,7 @@ import pytest
 numba = pytest.importorskip("numba")
 
 import sqpbmpc  # noqa: E402
-from problems import navigation_problem, orbit_problem  # noqa: E402
+from sqpbmpc.problems import navigation_problem, orbit_problem  # noqa: E402
 from sqpbmpc import CompiledModel, ProblemDefinitionError, SimulationError  # noqa: E402
 from sqpbmpc.adjoint import rk4_adjoint  # noqa: E402
 from sqpbmpc.benchmark import time_evaluations  # noqa: E402

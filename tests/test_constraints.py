@@ -11,8 +11,8 @@ import sqpbmpc
 from sqpbmpc import (LinearConstraint, PathConstraint, ProblemDefinitionError, SQPOptions, TerminalConstraint,
                      dwell_time, linear_constraint, pinned, rate_limit, shared, solve_sqp)
 from sqpbmpc.qp import FeasibleSet
-from problems import navigation_problem
-from problems.navigation import clearance_constraint
+from sqpbmpc.problems import navigation_problem
+from sqpbmpc.problems.navigation import clearance_constraint
 
 BACKENDS = [b for b in ("osqp", "clarabel") if b in sqpbmpc.available_qp_solvers()] + [
     b for b in sqpbmpc.available_qp_solvers() if b not in ("osqp", "clarabel")]
@@ -215,7 +215,7 @@ def test_hard_clearance_keeps_margin(env):
 @pytest.mark.parametrize("problem", ["orbit", "navigation"])
 def test_experiment_variants_build_and_keep_their_linear_constraints(problem):
     from sqpbmpc.experiments.constrained import variants
-    from problems import orbit_problem
+    from sqpbmpc.problems import orbit_problem
 
     for var in variants(problem):
         sc = orbit_problem(2, **var.overrides) if problem == "orbit" else navigation_problem("forest", 2,
@@ -235,7 +235,7 @@ def test_clearance_constraint_derivatives_and_scan_cache(rng):
     The constraint keeps the segments of the last scan it saw; a new scan (even one
     changed in place) must give the values of a fresh constraint.
     """
-    from problems.navigation import ENVIRONMENTS, range_scan
+    from sqpbmpc.problems.navigation import ENVIRONMENTS, range_scan
 
     shared = clearance_constraint(0.45)
     env = ENVIRONMENTS["forest"]

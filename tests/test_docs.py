@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-import problems
+import sqpbmpc.problems
 import sqpbmpc
 
 for _needed in ("sphinx", "numpydoc", "pydata_sphinx_theme", "myst_parser"):
@@ -20,7 +20,7 @@ for _needed in ("sphinx", "numpydoc", "pydata_sphinx_theme", "myst_parser"):
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
-PACKAGES = (sqpbmpc, problems)
+PACKAGES = (sqpbmpc, sqpbmpc.problems)
 
 
 def sphinx_build(builder: str, outdir: Path) -> subprocess.CompletedProcess:
@@ -55,8 +55,8 @@ def test_api_reference_documents_every_public_name(html, package):
     assert not missing, f"api.html has no entry for {missing} of {package.__name__}.__all__"
 
 
-@pytest.mark.parametrize("module", ["sqpbmpc.behaviors", "sqpbmpc.derivatives", "problems", "problems.orbit",
-                                    "problems.navigation"])
+@pytest.mark.parametrize("module", ["sqpbmpc.behaviors", "sqpbmpc.derivatives", "sqpbmpc.problems", "sqpbmpc.problems.orbit",
+                                    "sqpbmpc.problems.navigation"])
 def test_api_reference_documents_modules(html, module):
     proc, outdir = html
     assert proc.returncode == 0, report(proc)

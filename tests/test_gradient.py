@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import sqpbmpc
-from problems import navigation_problem, orbit_problem
-from problems.navigation import ENVIRONMENTS
+from sqpbmpc.problems import navigation_problem, orbit_problem
+from sqpbmpc.problems.navigation import ENVIRONMENTS
 
 from .helpers import central_fd, random_plan
 

@@ -8,7 +8,7 @@ import pytest
 import sqpbmpc
 from sqpbmpc import InvalidArgumentError, MPCController, SQPOptions, simulate_closed_loop
 from sqpbmpc.experiments.runner import CaseSpec, run_case
-from problems import navigation_problem, orbit_problem
+from sqpbmpc.problems import navigation_problem, orbit_problem
 
 
 def ordered_and_bounded(problem, t, theta, tau, s_lo=0.0):

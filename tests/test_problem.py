@@ -8,7 +8,7 @@ from scipy.integrate import solve_ivp
 
 import sqpbmpc
 from sqpbmpc import InvalidArgumentError, ProblemDefinitionError, SimulationError, SQPBMPCError
-from problems import orbit_problem
+from sqpbmpc.problems import orbit_problem
 
 
 def linear_problem(N=2, K=25, horizon=3.0):

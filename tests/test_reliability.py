@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 import sqpbmpc
-from problems import navigation_problem
-from problems.navigation import clean_scan
+from sqpbmpc.problems import navigation_problem
+from sqpbmpc.problems.navigation import clean_scan
 from sqpbmpc import InvalidArgumentError, MPCController, SimulationError
 from sqpbmpc.mpc import STEP_FAULTS, STEP_STATUS
 

@@ -27,8 +27,8 @@ import numpy as np
 import pytest
 import qpsolvers
 
-from problems import navigation_problem
-from problems.navigation import Environment, range_scan
+from sqpbmpc.problems import navigation_problem
+from sqpbmpc.problems.navigation import Environment, range_scan
 from sqpbmpc import MPCController, SQPOptions
 
 from .fault_campaign import FaultyBackend, advance, plan_ok

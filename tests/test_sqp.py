@@ -11,7 +11,7 @@ from scipy.optimize import minimize
 
 import sqpbmpc
 from sqpbmpc import SQPOptions, UnknownSolverError, solve_sqp
-from problems import navigation_problem, orbit_problem
+from sqpbmpc.problems import navigation_problem, orbit_problem
 
 BACKENDS = sqpbmpc.available_qp_solvers()
 

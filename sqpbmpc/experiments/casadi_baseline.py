@@ -1,6 +1,6 @@
 r"""A baseline outside this library: the same MPC step transcribed to CasADi and solved by IPOPT.
 
-The reference problems (:mod:`problems.orbit`, :mod:`problems.navigation`) are
+The reference problems (:mod:`sqpbmpc.problems.orbit`, :mod:`sqpbmpc.problems.navigation`) are
 written again as CasADi expressions (:func:`casadi_model`), from the numbers
 their scenario was built with, and each MPC step is the same
 single-shooting NLP as the SQP's:
@@ -198,7 +198,7 @@ class CasadiStepSolver:
 
     Parameters
     ----------
-    scenario : problems.Scenario
+    scenario : sqpbmpc.problems.Scenario
         The scenario (its problem fixes ``N``, ``K``, the horizon and the bounds).
     min_first_interval : float
         :math:`s_{\\min}`, the smallest first interval.
@@ -288,7 +288,7 @@ class CasadiController(OuterMethodController):
 
     Parameters
     ----------
-    scenario : problems.Scenario
+    scenario : sqpbmpc.problems.Scenario
         The reference scenario (problem, control period, initial parameters).
     options : SQPOptions, optional
         Tolerance and budgets (see :class:`CasadiStepSolver`).
@@ -340,7 +340,7 @@ def solve_mpc_step(scenario, x0, t0: float, theta0, tau0, env: Any = None, optio
 
     Parameters
     ----------
-    scenario : problems.Scenario
+    scenario : sqpbmpc.problems.Scenario
         The reference scenario.
     x0, t0 : array_like, float
         State and start of the horizon.

@@ -60,7 +60,7 @@ def _orbit_terminal(sc):
 
 
 def _clearance(sc):
-    from problems.navigation import clearance_constraint
+    from sqpbmpc.problems.navigation import clearance_constraint
 
     return (clearance_constraint(CLEARANCE_MARGIN),)
 
@@ -117,7 +117,7 @@ def _cases(quick: bool):
 
 def _min_sensed_distance(sc, log) -> float:
     """Smallest distance from the robot to the surface its scan sees, over the steps."""
-    from problems.navigation import scan_segments
+    from sqpbmpc.problems.navigation import scan_segments
 
     best = np.inf
     for r in log.rows:

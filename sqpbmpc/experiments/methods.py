@@ -462,7 +462,7 @@ def make_controller(method: str, scenario, qp_solver: str | Callable | None = DE
     ----------
     method : str
         One of :data:`METHODS`.
-    scenario : problems.Scenario
+    scenario : sqpbmpc.problems.Scenario
         The scenario (its problem, control period and initial parameters).
     qp_solver : str or callable
         QP backend (``sqp`` only).

@@ -29,7 +29,7 @@ def figure(ncols: int = 1, nrows: int = 1, size=(5.0, 4.5)):
 
 def draw_environment(ax, env_name: str) -> None:
     """Obstacles (red) and goal (green) of a navigation environment."""
-    from problems.navigation import ENVIRONMENTS
+    from sqpbmpc.problems.navigation import ENVIRONMENTS
 
     env = ENVIRONMENTS[env_name]
     for cx, cy, r in env.circles:

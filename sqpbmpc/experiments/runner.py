@@ -99,7 +99,7 @@ class CaseResult:
 
 def build_scenario(spec: CaseSpec):
     """The reference scenario of a case."""
-    from problems import navigation_problem, orbit_problem
+    from sqpbmpc.problems import navigation_problem, orbit_problem
 
     if spec.problem == "orbit":
         return orbit_problem(spec.switches, **spec.overrides)
