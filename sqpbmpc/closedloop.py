@@ -27,6 +27,7 @@ import numpy as np
 
 from .exceptions import InvalidArgumentError, SimulationError
 from .mpc import MPCController
+from .simulate import rk4_step
 
 __all__ = ["ClosedLoopLog", "simulate_closed_loop"]
 
@@ -185,23 +186,18 @@ def simulate_closed_loop(controller: MPCController, x0, t0: float, duration: flo
         ))
         if keep_plans and res is not None and res.trajectory is not None:
             log.plans.append((t, res.trajectory.t, res.trajectory.x))
-        # The true plant under the applied behavior, RK4 with fine steps.
+        # The true plant under the applied behavior, RK4 with fine steps on the state
+        # augmented by the accumulated cost, y = (x, q), dq/dt = L.
+        def plant(y, f=beh.dynamics, L=cost_fn, th=th, env=env):
+            return np.append(f(y[:-1], th), L(y[:-1], th, env))
+
         for _ in range(substeps):
-            k1 = beh.dynamics(x, th)
-            k2 = beh.dynamics(x + 0.5 * h * k1, th)
-            k3 = beh.dynamics(x + 0.5 * h * k2, th)
-            k4 = beh.dynamics(x + h * k3, th)
-            l1 = cost_fn(x, th, env)
-            l2 = cost_fn(x + 0.5 * h * k1, th, env)
-            l3 = cost_fn(x + 0.5 * h * k2, th, env)
-            l4 = cost_fn(x + h * k3, th, env)
-            x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-            dl = (h / 6.0) * (l1 + 2 * l2 + 2 * l3 + l4)
-            if not (np.all(np.isfinite(x)) and np.isfinite(dl)):
+            y = rk4_step(plant, np.append(x, log.closed_loop_cost), h)
+            if not np.all(np.isfinite(y)):
                 raise SimulationError(
                     f"the true plant became non-finite under behavior {step.behavior} "
                     f"({beh.name}) at t = {ts[-1] + h:.6g}", interval=step.behavior, time=ts[-1] + h)
-            log.closed_loop_cost += dl
+            x, log.closed_loop_cost = y[:-1], float(y[-1])
             ts.append(ts[-1] + h)
             xs.append(x.copy())
             owner.append(k)

@@ -68,7 +68,7 @@ from .hessian import DampedBFGS
 from .problem import SwitchedProblem
 from .layout import _as_finite_float
 from .qp import DEFAULT_QP_SOLVER, resolve_backend
-from .sqp import SQPOptions, SQPResult, solve_sqp
+from .sqp import SQPOptimizer, SQPOptions, SQPResult
 
 __all__ = ["MPCController", "MPCStep", "STEP_STATUS", "STEP_FAULTS"]
 
@@ -169,6 +169,15 @@ class MPCController:
         Per-step wall-time budget in seconds (overrides ``options.max_time``).
     warm_hessian : bool, default True
         Carry the BFGS matrix from step to step.
+    optimizer : callable, optional
+        The outer method of every step, a callable with the signature of
+        :func:`~sqpbmpc.solve_sqp` without its backend:
+        ``optimizer(problem, x0, t0, theta0, tau0, env, *, options, hessian,
+        min_first_interval) -> SQPResult``. It must return a plan that meets the
+        problem's linear constraints exactly (the controller checks, and holds
+        the previous plan otherwise) and status 6 when the start cannot be
+        simulated. Default: :class:`~sqpbmpc.SQPOptimizer` with ``qp_solver``;
+        other methods are in :mod:`sqpbmpc.experiments.methods`.
     env_filter : callable, optional
         ``env_filter(env) -> (env, note)`` applied to the sensor data of every
         step before planning: it returns the data to plan with and a note
@@ -188,13 +197,17 @@ class MPCController:
                  options: SQPOptions | None = None, theta0: Sequence | None = None,
                  min_first_interval: float | None = None, max_iter: int | None = None,
                  max_time: float | None = None, warm_hessian: bool = True,
-                 env_filter: Callable[[Any], tuple[Any, str]] | None = None):
+                 env_filter: Callable[[Any], tuple[Any, str]] | None = None,
+                 optimizer: Callable[..., SQPResult] | None = None):
         if not isinstance(problem, SwitchedProblem):
             raise InvalidArgumentError(f"problem must be a SwitchedProblem, not {type(problem).__name__}")
         dt = _as_finite_float(dt, "dt")
         if not (0.0 < dt <= problem.horizon):
             raise InvalidArgumentError(f"dt must lie in (0, horizon = {problem.horizon}], got {dt}")
         resolve_backend(qp_solver)
+        if optimizer is not None and not callable(optimizer):
+            raise InvalidArgumentError(f"optimizer must be callable, got {type(optimizer).__name__}")
+        self.optimizer = SQPOptimizer(qp_solver) if optimizer is None else optimizer
         options = SQPOptions.for_mpc() if options is None else options
         if not isinstance(options, SQPOptions):
             raise InvalidArgumentError(f"options must be an SQPOptions, not {type(options).__name__}")
@@ -421,16 +434,13 @@ class MPCController:
 
     def optimize(self, x: np.ndarray, t: float, theta, tau, env: Any, hessian: np.ndarray | None,
                  options: SQPOptions) -> SQPResult:
-        """Optimize one step's plan from ``(theta, tau)``: :func:`~sqpbmpc.solve_sqp`.
+        """Optimize one step's plan from ``(theta, tau)`` with the controller's :attr:`optimizer`.
 
-        The one place where the controller calls its optimizer: a subclass that
-        overrides it (another outer method, see :mod:`sqpbmpc.experiments.methods`)
-        keeps everything else of :meth:`step` (warm start, shift, sensor filter,
-        cold restart, plan guard). Returns a result with status 6 when the start
-        cannot be simulated; may raise an :class:`~sqpbmpc.SQPBMPCError`.
+        Returns a result with status 6 when the start cannot be simulated; may
+        raise an :class:`~sqpbmpc.SQPBMPCError`.
         """
-        return solve_sqp(self.problem, x, t, theta, tau, env, self.qp_solver, options, hessian=hessian,
-                         min_first_interval=self.min_first_interval)
+        return self.optimizer(self.problem, x, t, theta, tau, env, options=options, hessian=hessian,
+                              min_first_interval=self.min_first_interval)
 
     def _solve(self, x, t, env, theta_ws, tau_ws, B, tic, faults, notes) -> SQPResult | None:
         """The warm-started optimization, then once more from the initial plan if it failed; ``None`` if both did."""

@@ -29,12 +29,31 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["Trajectory", "rk4_forward", "RK4_B", "RK4_C"]
+__all__ = ["Trajectory", "rk4_forward", "rk4_step", "RK4_B", "RK4_C"]
 
 #: RK4 weights ``b_j``.
 RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
 #: RK4 nodes ``c_j``.
 RK4_C = (0.0, 0.5, 0.5, 1.0)
+
+
+def rk4_step(f, x, h):
+    r"""One classical RK4 step of :math:`\dot x = f(x)`: the scheme of :func:`rk4_forward` for one step.
+
+    .. math::
+
+        k_1 = f(x),\ k_2 = f(x + \tfrac h2 k_1),\ k_3 = f(x + \tfrac h2 k_2),\ k_4 = f(x + h k_3),
+        \qquad x^+ = x + \tfrac h6 (k_1 + 2 k_2 + 2 k_3 + k_4).
+
+    Only arithmetic, so ``x`` may be a NumPy array or a symbolic vector (CasADi).
+    The closed-loop plant (:func:`~sqpbmpc.simulate_closed_loop`) and the
+    CasADi baseline use it.
+    """
+    k1 = f(x)
+    k2 = f(x + 0.5 * h * k1)
+    k3 = f(x + 0.5 * h * k2)
+    k4 = f(x + h * k3)
+    return x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def rk4_forward(x0, dur, K, th, off, env, rhs):

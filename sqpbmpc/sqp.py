@@ -37,7 +37,7 @@ from .hessian import DampedBFGS
 from .problem import SwitchedProblem
 from .qp import DEFAULT_QP_SOLVER, TIME_LIMIT_OPTION, QPSubproblem, available_qp_solvers, resolve_backend, tolerance_options
 
-__all__ = ["SQPOptions", "SQPResult", "solve_sqp", "STATUS_MESSAGES"]
+__all__ = ["SQPOptions", "SQPResult", "solve_sqp", "STATUS_MESSAGES", "SQPOptimizer"]
 
 #: Status codes of :class:`SQPResult` and their meaning.
 STATUS_MESSAGES = {
@@ -573,6 +573,26 @@ def solve_sqp(
     if nonlinear and np.max(h, initial=0.0) > options.constraint_tol:
         notes.append(f"nonlinear constraints violated by {float(np.max(h)):.3g}")
     return result(z, ev, status, nit, "; ".join(notes))
+
+
+@dataclass(frozen=True)
+class SQPOptimizer:
+    """:func:`solve_sqp` with a fixed QP backend: the default optimizer of :class:`~sqpbmpc.MPCController`.
+
+    Parameters
+    ----------
+    qp_solver : str or callable, default :data:`~sqpbmpc.qp.DEFAULT_QP_SOLVER`
+        The QP backend, as for :func:`solve_sqp`.
+    """
+
+    qp_solver: str | Callable = DEFAULT_QP_SOLVER
+
+    def __call__(self, problem: SwitchedProblem, x0, t0: float, theta0, tau0, env: Any = None, *,
+                 options: SQPOptions | None = None, hessian: np.ndarray | SQPResult | None = None,
+                 min_first_interval: float = 0.0) -> SQPResult:
+        """``solve_sqp(problem, x0, t0, theta0, tau0, env, self.qp_solver, options, ...)``."""
+        return solve_sqp(problem, x0, t0, theta0, tau0, env, self.qp_solver, options, hessian=hessian,
+                         min_first_interval=min_first_interval)
 
 
 def _restoration(qp, B, z, h, Jh, chain, qp_opts, cnt, viol_tol, project, admissible, has_rows, evaluate,
