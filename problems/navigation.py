@@ -33,7 +33,7 @@ import numpy as np
 
 from sqpbmpc import CompiledModel, InvalidArgumentError, PathConstraint, RunningCost, SwitchedProblem, TerminalCost
 from sqpbmpc.behaviors import constant_velocity_arc
-from sqpbmpc.compiled import use_compiled
+from sqpbmpc.jit import use_compiled
 
 from .common import Scenario, settings
 

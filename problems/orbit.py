@@ -27,7 +27,7 @@ import numpy as np
 
 from sqpbmpc import CompiledModel, RunningCost, SwitchedProblem, TerminalCost
 from sqpbmpc.behaviors import orbit_field, unicycle_behavior, vector_field_law
-from sqpbmpc.compiled import use_compiled
+from sqpbmpc.jit import use_compiled
 
 from .common import Scenario, settings
 

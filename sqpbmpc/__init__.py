@@ -20,7 +20,7 @@ from .constraints import (
     rate_limit,
     shared,
 )
-from .derivatives import DerivativeCheck, check_derivatives
+from .checks import DerivativeCheck, check_derivatives
 from .exceptions import (
     InvalidArgumentError,
     ProblemDefinitionError,
@@ -33,7 +33,8 @@ from .layout import Layout
 from .mpc import MPCController, MPCStep
 from .problem import Behavior, Evaluation, RunningCost, SwitchCost, SwitchedProblem, TerminalCost
 from .hessian import DampedBFGS
-from .qp import available_qp_solvers, project_feasible, tolerance_options
+from .feasible import project_feasible
+from .qp import available_qp_solvers, tolerance_options
 from .simulate import Trajectory
 from .sqp import STATUS_MESSAGES, SQPOptions, SQPResult, solve_sqp
 

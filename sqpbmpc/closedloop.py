@@ -26,6 +26,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .exceptions import InvalidArgumentError, SimulationError
+from .feasible import plan_violation
 from .mpc import MPCController
 from .simulate import rk4_step
 
@@ -59,7 +60,7 @@ class ClosedLoopLog:
     stopped_early : bool
         Whether the ``stop`` test ended the run before its duration.
     max_constraint_violation : float
-        Largest violation of ordering or bounds by any returned plan (0 when exact).
+        Largest :func:`~sqpbmpc.feasible.plan_violation` of any applied plan (0 when exact).
     status_counts : dict
         How many steps ended with each :attr:`MPCStep.status <sqpbmpc.MPCStep.status>`.
     fault_counts : dict
@@ -82,15 +83,6 @@ class ClosedLoopLog:
     def column(self, name: str) -> np.ndarray:
         """One column of the step log as an array."""
         return np.array([r[name] for r in self.rows])
-
-
-def _plan_violation(problem, t, theta, tau) -> float:
-    th = np.concatenate(theta) if theta else np.zeros(0)
-    v = max(0.0, float(np.max(problem.params_lower - th, initial=0.0)),
-            float(np.max(th - problem.params_upper, initial=0.0)))
-    if tau.size:
-        v = max(v, t - tau[0], tau[-1] - (t + problem.horizon), float(np.max(-np.diff(tau), initial=0.0)))
-    return v
 
 
 def simulate_closed_loop(controller: MPCController, x0, t0: float, duration: float,
@@ -167,7 +159,7 @@ def simulate_closed_loop(controller: MPCController, x0, t0: float, duration: flo
         cost_fn = P.running_costs[step.behavior].fun
         th = step.theta
         res = step.result
-        viol = _plan_violation(P, t, step.plan_theta, step.plan_tau)
+        viol = plan_violation(P, t, step.plan_theta, step.plan_tau, controller.min_first_interval)
         log.max_constraint_violation = max(log.max_constraint_violation, viol)
         clr = clearance(x) if clearance is not None else np.inf
         log.rows.append(dict(

@@ -62,7 +62,7 @@ only), the first time they are used in a process: about 2 to 5 s for a
 reference problem, nothing is cached on disk. Build a model once and reuse it
 (the reference problems memoize theirs by their numbers). The optimizer's own
 small loops (projection, BFGS update) are compiled once and cached on disk
-(:class:`small_kernel`).
+(:class:`~sqpbmpc.jit.small_kernel`).
 """
 
 from __future__ import annotations
@@ -74,72 +74,10 @@ import numpy as np
 
 from .adjoint import rk4_adjoint
 from .exceptions import InvalidArgumentError, ProblemDefinitionError
+from .jit import JIT_OPTIONS, require_numba
 from .simulate import rk4_forward
 
-__all__ = ["CompiledModel", "numba_available", "use_compiled", "check_model", "small_kernel"]
-
-
-def numba_available() -> bool:
-    """Whether numba can be imported (the compiled path needs it)."""
-    try:
-        import numba  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-def use_compiled(compiled: bool | None) -> bool:
-    """Resolve a ``compiled=`` switch: ``None`` means "if numba is installed".
-
-    Raises
-    ------
-    ProblemDefinitionError
-        If ``compiled`` is ``True`` and numba is not installed, or not a bool or ``None``.
-    """
-    if compiled is None:
-        return numba_available()
-    if not isinstance(compiled, (bool, np.bool_)):
-        raise ProblemDefinitionError(f"compiled must be True, False or None, got {compiled!r}")
-    if compiled:
-        _numba()
-    return bool(compiled)
-
-
-def _numba():
-    try:
-        import numba
-    except ImportError as exc:
-        raise ProblemDefinitionError(
-            "the compiled path needs numba (pip install numba); use the plain path (compiled=False) without it"
-        ) from exc
-    return numba
-
-
-class small_kernel:
-    """A loop over small arrays, run compiled by numba when it is installed, else as written.
-
-    Used as a decorator on the optimizer's own hot helpers (the projection, the
-    BFGS update): plain Python on scalars and preallocated arrays that numba
-    compiles as they are. The function is compiled on its first call
-    (``numba.njit(cache=True)``, so later processes load it from numba's disk
-    cache); without numba the same source runs interpreted and gives the same
-    numbers. ``py_func`` is the undecorated function.
-    """
-
-    def __init__(self, fn: Callable):
-        functools.update_wrapper(self, fn)
-        self.py_func = fn
-        self._impl = None
-
-    def __call__(self, *args):
-        impl = self._impl
-        if impl is None:
-            impl = self._impl = (_numba().njit(**{**_JIT, "cache": True})(self.py_func)
-                                 if numba_available() else self.py_func)
-        return impl(*args)
-
-
-_JIT = dict(cache=False, nogil=True, error_model="numpy")
+__all__ = ["CompiledModel", "check_model"]
 
 
 @functools.lru_cache(maxsize=None)
@@ -150,8 +88,8 @@ def _kernels():
     a call from Python passes arrays only: a jitted function as an argument costs numba a slow type
     lookup on every call, and inlining lets the model's functions be called directly.
     """
-    numba = _numba()
-    return numba.njit(inline="always", **_JIT)(rk4_forward), numba.njit(inline="always", **_JIT)(rk4_adjoint)
+    numba = require_numba()
+    return numba.njit(inline="always", **JIT_OPTIONS)(rk4_forward), numba.njit(inline="always", **JIT_OPTIONS)(rk4_adjoint)
 
 
 def _c_float(a) -> np.ndarray:
@@ -229,7 +167,7 @@ class CompiledModel:
     __slots__ = ("_rhs", "_jac", "_empty_env", "_name", "_entries", "_in_place")
 
     def __init__(self, rhs, jac, empty_env=None, name: str | None = None, in_place: bool = False):
-        _numba()
+        require_numba()
         from numba.core.dispatcher import Dispatcher
 
         for fun, label in ((rhs, "rhs"), (jac, "jac")):
@@ -331,17 +269,17 @@ class CompiledModel:
     def _entry_points(self):
         """The kernels with this model's functions bound in (compiled on first use)."""
         if self._entries is None:
-            numba = _numba()
+            numba = require_numba()
             fwd, adj = _kernels()
             rhs, jac = self._rhs, self._jac
             if not self._in_place:
                 rhs, jac = _in_place_adapters(rhs, jac)
 
-            @numba.njit(**_JIT)
+            @numba.njit(**JIT_OPTIONS)
             def forward(x0, dur, K, th, off, env):
                 return fwd(x0, dur, K, th, off, env, rhs)
 
-            @numba.njit(**_JIT)
+            @numba.njit(**JIT_OPTIONS)
             def adjoint(stages, kf, kl, dur, K, th, off, env, lam_end, cost_weight, node_src):
                 return adj(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight, node_src)
 
@@ -365,15 +303,15 @@ class CompiledModel:
 
 def _in_place_adapters(rhs, jac):
     """The kernels' in-place interface for a model whose functions return new arrays (they copy them)."""
-    numba = _numba()
+    numba = require_numba()
 
-    @numba.njit(inline="always", **_JIT)
+    @numba.njit(inline="always", **JIT_OPTIONS)
     def rhs_in_place(i, x, th, env, f_out):
         f, L = rhs(i, x, th, env)
         f_out[:] = f
         return L
 
-    @numba.njit(inline="always", **_JIT)
+    @numba.njit(inline="always", **JIT_OPTIONS)
     def jac_in_place(i, x, th, env, fx, fp, lx, lp):
         a, b, c, d = jac(i, x, th, env)
         fx[:] = a

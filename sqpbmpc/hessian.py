@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .compiled import small_kernel
+from .jit import small_kernel
 
 __all__ = ["DampedBFGS"]
 

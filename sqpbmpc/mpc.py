@@ -64,6 +64,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .exceptions import InvalidArgumentError, SQPBMPCError
+from .feasible import plan_violation
 from .hessian import DampedBFGS
 from .problem import SwitchedProblem
 from .layout import _as_finite_float
@@ -71,8 +72,6 @@ from .qp import DEFAULT_QP_SOLVER, resolve_backend
 from .sqp import SQPOptimizer, SQPOptions, SQPResult
 
 __all__ = ["MPCController", "MPCStep", "STEP_STATUS", "STEP_FAULTS"]
-
-_EPS = float(np.finfo(float).eps)
 
 #: Values of :attr:`MPCStep.status` and their meaning.
 STEP_STATUS = {
@@ -315,46 +314,12 @@ class MPCController:
         return B
 
     def plan_is_valid(self, t: float, theta, tau) -> bool:
-        """Whether a plan at ``t`` is finite and exactly feasible (bounds, order, horizon, first interval).
+        """Whether a plan at ``t`` is finite and meets every linear constraint (:func:`~sqpbmpc.feasible.plan_violation`).
 
-        No tolerance: the SQP and the shift produce plans that satisfy every
-        constraint to the last bit.
+        No tolerance beyond the ulps of absolute time: the SQP and the shift
+        produce plans that satisfy every constraint to the last bit.
         """
-        P = self.problem
-        lay = P.layout
-        try:
-            if len(theta) != lay.n_intervals:
-                return False
-            th = [np.asarray(a, dtype=float) for a in theta]
-            if any(a.shape != (p,) for a, p in zip(th, lay.n_params)):
-                return False
-            flat = np.concatenate(th) if th else np.zeros(0)
-            tau = np.asarray(tau, dtype=float)
-        except (TypeError, ValueError):
-            return False
-        if tau.shape != (lay.n_switches,) or not (np.isfinite(flat).all() and np.isfinite(tau).all()):
-            return False
-        if not ((flat >= P.params_lower).all() and (flat <= P.params_upper).all()):
-            return False
-        if tau.size and not (tau[0] >= t + self.min_first_interval and tau[-1] <= t + P.horizon
-                             and (tau[1:] >= tau[:-1]).all()):
-            return False
-        # Dwell times, shared parameters and general rows hold exactly in the relative
-        # coordinates z = (theta, tau - t) the SQP works in; absolute times are one
-        # rounding of t + s away, so those are checked to a few ulps of |t| + horizon.
-        cons = P.constraints
-        ulps = 8.0 * _EPS * (abs(t) + P.horizon)
-        if tau.size and np.any(cons.min_lengths > 0):
-            edges = np.concatenate(([t], tau, [t + P.horizon]))
-            if np.any(np.diff(edges) < cons.min_lengths - ulps):
-                return False
-        if any(np.any(flat[g] != flat[g[0]]) for g in cons.groups):
-            return False
-        if cons.n_rows:
-            viol = cons.row_violation(np.concatenate((flat, tau - t)))
-            if viol > ulps * (1.0 + float(np.max(np.abs(cons.A), initial=0.0))):
-                return False
-        return True
+        return plan_violation(self.problem, t, theta, tau, self.min_first_interval) == 0.0
 
     # ------------------------------------------------------------------ step
     def step(self, x, t: float, env: Any = None) -> MPCStep:

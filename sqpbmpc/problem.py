@@ -28,6 +28,7 @@ from .compiled import CompiledModel, check_model
 from .constraints import ConstraintSet, TerminalConstraint, compile_constraints
 from .derivatives import fd_gradient, fd_jacobian
 from .exceptions import InvalidArgumentError, ProblemDefinitionError, SimulationError
+from .feasible import FeasibleSet
 from .layout import Layout, _as_finite_float, _as_float_vector
 from .simulate import Trajectory, rk4_forward
 
@@ -574,7 +575,7 @@ class SwitchedProblem:
         return self._constraint_list
 
     def feasible_set(self, min_first_interval: float = 0.0):
-        """The simple constraints (bounds, groups, ordering, dwell times) as a :class:`~sqpbmpc.qp.FeasibleSet`.
+        """The simple constraints (bounds, groups, ordering, dwell times) as a :class:`~sqpbmpc.feasible.FeasibleSet`.
 
         The set is built once per ``min_first_interval`` and shared (it is not
         modified by its users).
@@ -584,8 +585,6 @@ class SwitchedProblem:
         ProblemDefinitionError
             If the dwell times and ``min_first_interval`` do not fit in the horizon.
         """
-        from .qp import FeasibleSet
-
         key = float(min_first_interval)
         fs = self._feasible_sets.get(key)
         if fs is None:

@@ -10,7 +10,7 @@ import qpsolvers
 import sqpbmpc
 from sqpbmpc import (LinearConstraint, PathConstraint, ProblemDefinitionError, SQPOptions, TerminalConstraint,
                      dwell_time, linear_constraint, pinned, rate_limit, shared, solve_sqp)
-from sqpbmpc.qp import FeasibleSet
+from sqpbmpc.feasible import FeasibleSet
 from sqpbmpc.problems import navigation_problem
 from sqpbmpc.problems.navigation import clearance_constraint
 

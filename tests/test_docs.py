@@ -55,7 +55,7 @@ def test_api_reference_documents_every_public_name(html, package):
     assert not missing, f"api.html has no entry for {missing} of {package.__name__}.__all__"
 
 
-@pytest.mark.parametrize("module", ["sqpbmpc.behaviors", "sqpbmpc.derivatives", "sqpbmpc.problems", "sqpbmpc.problems.orbit",
+@pytest.mark.parametrize("module", ["sqpbmpc.behaviors", "sqpbmpc.checks", "sqpbmpc.problems", "sqpbmpc.problems.orbit",
                                     "sqpbmpc.problems.navigation"])
 def test_api_reference_documents_modules(html, module):
     proc, outdir = html

@@ -30,7 +30,7 @@ Methods (:data:`METHODS`):
     :math:`z(\alpha) = P_\Omega(z - \alpha D g)`, accepted when
     :math:`J(z(\alpha)) \le J(z) + c_1 g^T (z(\alpha) - z)` (Bertsekas,
     *Nonlinear Programming*, 3rd ed., Sec. 2.3). :math:`P_\Omega` is the exact
-    projection :meth:`~sqpbmpc.qp.FeasibleSet.project`; :math:`D = \mathrm{diag}(D_j^2)`
+    projection :meth:`~sqpbmpc.feasible.FeasibleSet.project`; :math:`D = \mathrm{diag}(D_j^2)`
     scales each variable by its typical magnitude (bound range, horizon), as
     the SQP's initial Hessian does. The first trial step of an iteration is
     twice the last accepted one.
