@@ -36,7 +36,9 @@ from .hessian import DampedBFGS
 from .feasible import project_feasible
 from .qp import available_qp_solvers, tolerance_options
 from .simulate import Trajectory
-from .sqp import STATUS_MESSAGES, SQPOptions, SQPResult, solve_sqp
+from .options import SQPOptions
+from .result import STATUS_MESSAGES, SQPResult, SQPStatus
+from .sqp import SQPOptimizer, solve_sqp
 
 __version__ = "0.1.0"
 
@@ -58,7 +60,9 @@ __all__ = [
     "ClosedLoopLog",
     "SQPOptions",
     "SQPResult",
+    "SQPStatus",
     "STATUS_MESSAGES",
+    "SQPOptimizer",
     "DampedBFGS",
     "available_qp_solvers",
     "project_feasible",

@@ -23,7 +23,8 @@ from .benchmark import time_evaluations
 from .closedloop import simulate_closed_loop
 from .mpc import MPCController
 from .qp import DEFAULT_QP_SOLVER, available_qp_solvers, tolerance_options
-from .sqp import SQPOptions, solve_sqp
+from .options import SQPOptions
+from .sqp import solve_sqp
 
 __all__ = ["run_benchmarks", "BenchReport", "TARGETS"]
 

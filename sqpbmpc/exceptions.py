@@ -45,7 +45,8 @@ class SimulationError(SQPBMPCError, FloatingPointError):
     Also raised for an :class:`ArithmeticError` (``OverflowError`` of Python
     floats, ``math.exp``, ...) raised by a behavior or a running cost during
     the simulation or the adjoint sweep. Inside :func:`~sqpbmpc.solve_sqp` it
-    rejects a trial point (or ends the solve with status 6 at the start), and
+    rejects a trial point (or ends the solve with status
+    :attr:`~sqpbmpc.SQPStatus.SIMULATION_FAILED` at the start), and
     :meth:`MPCController.step <sqpbmpc.MPCController.step>` recovers from it;
     it reaches the caller from :meth:`~sqpbmpc.SwitchedProblem.cost` and its
     siblings, and from :func:`~sqpbmpc.simulate_closed_loop` when the true

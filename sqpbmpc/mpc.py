@@ -69,7 +69,9 @@ from .hessian import DampedBFGS
 from .problem import SwitchedProblem
 from .layout import _as_finite_float
 from .qp import DEFAULT_QP_SOLVER, resolve_backend
-from .sqp import SQPOptimizer, SQPOptions, SQPResult
+from .options import SQPOptions
+from .result import SQPResult, SQPStatus
+from .sqp import SQPOptimizer
 
 __all__ = ["MPCController", "MPCStep", "STEP_STATUS", "STEP_FAULTS"]
 
@@ -95,8 +97,9 @@ STEP_FAULTS = {
     "invalid-plan": "the SQP returned a non-finite or infeasible plan; it was discarded and the previous one held",
 }
 
-_SQP_STATUS = {0: "converged", 1: "converged", 7: "converged", 2: "iteration-budget", 3: "time-budget",
-               5: "stalled"}
+_SQP_STATUS = {SQPStatus.CONVERGED: "converged", SQPStatus.SMALL_STEP: "converged",
+               SQPStatus.SMALL_DECREASE: "converged", SQPStatus.MAX_ITER: "iteration-budget",
+               SQPStatus.MAX_TIME: "time-budget", SQPStatus.NO_DESCENT: "stalled"}
 
 
 @dataclass(frozen=True)
@@ -174,7 +177,8 @@ class MPCController:
         ``optimizer(problem, x0, t0, theta0, tau0, env, *, options, hessian,
         min_first_interval) -> SQPResult``. It must return a plan that meets the
         problem's linear constraints exactly (the controller checks, and holds
-        the previous plan otherwise) and status 6 when the start cannot be
+        the previous plan otherwise), with status
+        :attr:`~sqpbmpc.SQPStatus.SIMULATION_FAILED` when the start cannot be
         simulated. Default: :class:`~sqpbmpc.SQPOptimizer` with ``qp_solver``;
         other methods are in :mod:`sqpbmpc.experiments.methods`.
     env_filter : callable, optional
@@ -401,7 +405,7 @@ class MPCController:
                  options: SQPOptions) -> SQPResult:
         """Optimize one step's plan from ``(theta, tau)`` with the controller's :attr:`optimizer`.
 
-        Returns a result with status 6 when the start cannot be simulated; may
+        Returns a result with status :attr:`~sqpbmpc.SQPStatus.SIMULATION_FAILED` when the start cannot be simulated; may
         raise an :class:`~sqpbmpc.SQPBMPCError`.
         """
         return self.optimizer(self.problem, x, t, theta, tau, env, options=options, hessian=hessian,
@@ -417,7 +421,7 @@ class MPCController:
             notes.append(f"the optimizer raised {type(exc).__name__}: {exc}")
             kind = "sqp-error"
         else:
-            if result.status != 6:
+            if result.status != SQPStatus.SIMULATION_FAILED:
                 return result
             notes.append(result.message)
             kind = "simulation"
@@ -435,7 +439,7 @@ class MPCController:
             notes.append(f"the cold restart raised {type(exc).__name__}: {exc}")
             faults.append("sqp-error")
             return None
-        if result.status == 6:
+        if result.status == SQPStatus.SIMULATION_FAILED:
             notes.append(f"the cold restart failed too: {result.message}")
             faults.append("simulation")
             return None

@@ -41,7 +41,8 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from ..exceptions import InvalidArgumentError, SQPBMPCError
-from ..sqp import SQPOptions, SQPResult
+from ..options import SQPOptions
+from ..result import SQPResult
 from .methods import OuterMethodController
 
 __all__ = ["casadi_available", "CasadiModel", "casadi_model", "CasadiStepSolver", "CasadiSolution",

@@ -49,7 +49,7 @@ import numpy as np
 from .. import __version__
 from ..exceptions import InvalidArgumentError, SQPBMPCError
 from ..qp import available_qp_solvers, tolerance_options
-from ..sqp import SQPOptions
+from ..options import SQPOptions
 from .io import atomic_savefig, atomic_write_csv, atomic_write_text
 from .methods import METHODS, QP_METHODS, make_controller
 from .runner import DEFAULT_MPC_OPTIONS, ENV_NAMES, PROBLEMS, CaseSpec, run_case

@@ -72,7 +72,8 @@ from ..exceptions import InvalidArgumentError, SimulationError
 from ..mpc import MPCController, MPCStep
 from ..problem import Evaluation, SwitchedProblem
 from ..qp import DEFAULT_QP_SOLVER
-from ..sqp import STATUS_MESSAGES, SQPOptions, SQPResult
+from ..options import SQPOptions
+from ..result import STATUS_MESSAGES, SQPResult
 
 __all__ = ["METHODS", "QP_METHODS", "SQPMethod", "OuterMethodController", "ProjectedGradientController",
            "ScipyController", "make_controller", "step_record"]

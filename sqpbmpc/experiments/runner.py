@@ -14,7 +14,7 @@ from ..closedloop import ClosedLoopLog, simulate_closed_loop
 from ..exceptions import InvalidArgumentError
 from ..mpc import MPCController
 from ..qp import DEFAULT_QP_SOLVER, resolve_backend
-from ..sqp import SQPOptions
+from ..options import SQPOptions
 from .io import atomic_savefig, atomic_write_csv, atomic_write_json
 
 __all__ = ["CaseSpec", "CaseResult", "run_case", "write_case", "build_scenario", "PROBLEMS", "ENV_NAMES",

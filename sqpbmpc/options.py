@@ -1,0 +1,146 @@
+"""Settings of the SQP (:func:`~sqpbmpc.solve_sqp`): one frozen dataclass, validated on creation."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any, Iterator, Mapping
+
+import numpy as np
+
+from .exceptions import InvalidArgumentError
+
+__all__ = ["SQPOptions"]
+
+
+class _FrozenMapping(Mapping):
+    """A read-only, picklable copy of a mapping."""
+
+    def __init__(self, data: Mapping):
+        self._data = dict(data)
+
+    def __getitem__(self, key):
+        return self._data[key]
+
+    def __iter__(self) -> Iterator:
+        return iter(self._data)
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def __repr__(self) -> str:
+        return repr(self._data)
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Mapping) and dict(self) == dict(other)
+
+    def __hash__(self) -> int:
+        return hash(tuple(sorted(self._data.items(), key=repr)))
+
+
+@dataclass(frozen=True)
+class SQPOptions:
+    """Settings of :func:`solve_sqp` (frozen; a misspelled field fails at once)."""
+
+    #: Stop when the projected-gradient norm is at most this.
+    tol: float = 1e-6
+    #: Largest number of SQP iterations.
+    max_iter: int = 200
+    #: Wall-time budget in seconds (real-time use); the best iterate so far is returned.
+    max_time: float = math.inf
+    #: Stop when the accepted step is at most this (infinity norm).
+    step_tol: float = 1e-12
+    #: Stop when an accepted step lowers the cost by at most ``ftol * max(1, |J|)`` (0: off).
+    #: Receding-horizon use wants this: the next step re-plans anyway.
+    ftol: float = 0.0
+    #: Armijo sufficient-decrease constant :math:`c_1`.
+    armijo: float = 1e-4
+    #: Backtracking factor of the line search.
+    backtrack: float = 0.5
+    #: Largest number of backtracking steps per line search.
+    max_backtracks: int = 40
+    #: Tolerance passed to the QP backend (mapped to its own option names); None keeps its defaults.
+    qp_tol: float | None = 1e-10
+    #: Further options passed verbatim to the QP backend.
+    qp_options: Mapping[str, Any] = field(default_factory=dict)
+    #: Backends tried, in order, when the chosen one fails (those not installed are skipped).
+    qp_fallbacks: tuple[str, ...] = ("clarabel", "osqp")
+    #: Bound on each component of a QP step.
+    max_step: float = 1e4
+    #: A backend point violating the QP's constraints by more than this (relative to each
+    #: variable's scale) counts as a failed solve and the fallback takes over.
+    qp_violation_tol: float = 1e-6
+    #: Points of a QP step within this (relative to each variable's scale) of a bound or of the
+    #: previous switch time are set onto it, so that active constraints are hit exactly.
+    active_tol: float = 1e-9
+    #: Nonlinear constraints count as met when ``h <= constraint_tol``.
+    constraint_tol: float = 1e-6
+    #: Initial weight of the l1 merit function's constraint term, relative to ``max(1, |J|)``.
+    penalty: float = 10.0
+    #: Largest weight of the merit function's constraint term.
+    max_penalty: float = 1e8
+    #: Powell damping threshold :math:`\\eta` of the BFGS update.
+    bfgs_damping: float = 0.2
+    #: Largest condition number of the BFGS matrix (smaller eigenvalues are raised).
+    bfgs_max_condition: float = 1e8
+
+    def __post_init__(self):
+        numbers = ("tol", "max_time", "step_tol", "ftol", "armijo", "backtrack", "max_step", "qp_violation_tol",
+                   "active_tol", "bfgs_damping", "bfgs_max_condition") + (("qp_tol",) if self.qp_tol is not None else ())
+        for name in numbers:  # type first, so that the range checks below compare numbers
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or math.isnan(v):
+                raise InvalidArgumentError(f"SQPOptions.{name} must be a number, got {v!r}")
+        if not isinstance(self.qp_options, Mapping):
+            raise InvalidArgumentError(f"SQPOptions.qp_options must be a mapping, got {self.qp_options!r}")
+        if isinstance(self.qp_fallbacks, str) or not all(isinstance(f, str) for f in self.qp_fallbacks):
+            raise InvalidArgumentError(f"SQPOptions.qp_fallbacks must be a tuple of names, got {self.qp_fallbacks!r}")
+        positive = ("tol", "max_time", "armijo", "max_step", "bfgs_max_condition", "constraint_tol", "penalty",
+                    "max_penalty")
+        for name in positive:
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not v > 0 or math.isnan(v):
+                raise InvalidArgumentError(f"SQPOptions.{name} must be a positive number, got {v!r}")
+        if not (0.0 < self.backtrack < 1.0):
+            raise InvalidArgumentError(f"SQPOptions.backtrack must lie in (0, 1), got {self.backtrack!r}")
+        if not (0.0 < self.armijo < 0.5):
+            raise InvalidArgumentError(f"SQPOptions.armijo must lie in (0, 0.5), got {self.armijo!r}")
+        if not (0.0 < self.bfgs_damping < 1.0):
+            raise InvalidArgumentError(f"SQPOptions.bfgs_damping must lie in (0, 1), got {self.bfgs_damping!r}")
+        if not (self.qp_violation_tol > 0.0):
+            raise InvalidArgumentError(f"SQPOptions.qp_violation_tol must be > 0, got {self.qp_violation_tol!r}")
+        if not (self.active_tol >= 0.0):
+            raise InvalidArgumentError(f"SQPOptions.active_tol must be >= 0, got {self.active_tol!r}")
+        if not (self.ftol >= 0.0):
+            raise InvalidArgumentError(f"SQPOptions.ftol must be >= 0, got {self.ftol!r}")
+        if not (self.step_tol >= 0.0):
+            raise InvalidArgumentError(f"SQPOptions.step_tol must be >= 0, got {self.step_tol!r}")
+        for name in ("max_iter", "max_backtracks"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise InvalidArgumentError(f"SQPOptions.{name} must be a non-negative integer, got {v!r}")
+        if self.qp_tol is not None and not self.qp_tol > 0:
+            raise InvalidArgumentError(f"SQPOptions.qp_tol must be positive or None, got {self.qp_tol!r}")
+        object.__setattr__(self, "qp_options", _FrozenMapping(self.qp_options))
+        object.__setattr__(self, "qp_fallbacks", tuple(self.qp_fallbacks))
+
+    @classmethod
+    def for_mpc(cls, **changes) -> "SQPOptions":
+        """Real-time settings for receding-horizon use, the default of :class:`~sqpbmpc.MPCController`.
+
+        ``ftol = 1e-5`` and ``max_iter = 25``: each step is warm-started from
+        the previous plan and re-planned ``dt`` later, so the last digits of the
+        optimum are not worth iterations. Measured on the reference problems
+        (``docs/performance``), this stops after a median of 4 to 6
+        iterations with closed-loop costs equal to full convergence within run
+        to run scatter. Any field can be overridden.
+        """
+        return cls(**{"ftol": 1e-5, "max_iter": 25, **changes})
+
+    def replace(self, **changes) -> "SQPOptions":
+        """A copy with some fields changed."""
+        known = {f.name for f in fields(self)}
+        unknown = set(changes) - known
+        if unknown:
+            raise InvalidArgumentError(f"unknown SQPOptions field(s): {sorted(unknown)}")
+        return SQPOptions(**{**{f.name: getattr(self, f.name) for f in fields(self)}, **changes})
