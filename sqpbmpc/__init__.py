@@ -31,7 +31,8 @@ from .exceptions import (
 )
 from .layout import Layout
 from .mpc import MPCController, MPCStep
-from .problem import Behavior, Evaluation, RunningCost, SwitchCost, SwitchedProblem, TerminalCost
+from .evaluation import Evaluation
+from .problem import Behavior, RunningCost, SwitchCost, SwitchedProblem, TerminalCost
 from .hessian import DampedBFGS
 from .feasible import project_feasible
 from .qp import available_qp_solvers, tolerance_options

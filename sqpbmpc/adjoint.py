@@ -31,6 +31,12 @@ interval). The switch-time gradient follows as
 :math:`\partial J/\partial \tau_i = \partial J/\partial h_{i-1} - \partial J/\partial h_i`,
 the jump of the Hamiltonian. Because this is the exact derivative of the
 computed cost, line searches and quasi-Newton updates see a consistent gradient.
+
+On top of the kernel, :func:`backward` runs the sweep over a stored forward
+simulation (:class:`~sqpbmpc.simulate.ForwardSweep`), :func:`cost_gradient`
+assembles :math:`\nabla_z J` (with the switch costs' gradients) and
+:func:`nonlinear_constraints` the Jacobians of the terminal and path
+constraints, each one more sweep of the same simulation.
 """
 
 from __future__ import annotations
@@ -39,9 +45,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .constraints import TerminalConstraint
+from .exceptions import SimulationError
 from .simulate import RK4_B, RK4_C
 
-__all__ = ["Gradient", "rk4_adjoint"]
+__all__ = ["Gradient", "rk4_adjoint", "backward", "cost_gradient", "nonlinear_constraints"]
 
 
 def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight, node_src):
@@ -174,3 +182,137 @@ class Gradient:
     tau: np.ndarray
     duration: np.ndarray
     costate: np.ndarray
+
+
+def backward(sweep, lam_end: np.ndarray, cost_weight: float = 1.0, node_src: np.ndarray | None = None):
+    """The adjoint sweep over a stored forward simulation, by the model that ran it.
+
+    Parameters
+    ----------
+    sweep : ForwardSweep
+        The forward simulation.
+    lam_end : ndarray, shape (n,)
+        The costate at the end of the horizon.
+    cost_weight : float, default 1
+        Weight of the running cost (0 differentiates a function of the states only).
+    node_src : ndarray, shape (M K + 1, n), optional
+        Sources added to the node costates (the gradients of a function of the node states).
+
+    Returns
+    -------
+    lam : ndarray, shape (M K + 1, n)
+        The node costates.
+    gth : ndarray
+        The derivative with respect to all parameters, concatenated.
+    gdur : ndarray, shape (N + 1,)
+        The derivative with respect to each interval's duration.
+    """
+    P = sweep.problem
+    if node_src is None:
+        node_src = np.zeros((0, sweep.x0.shape[0]))
+    return sweep.model.adjoint(sweep.stages, sweep.kf, sweep.kl, sweep.dur, P.steps_per_interval, sweep.th,
+                               P.layout.offsets, sweep.env_kernel, lam_end, cost_weight, node_src)
+
+
+def cost_gradient(sweep) -> tuple[np.ndarray, Gradient]:
+    r"""The gradient of the cost over :math:`z = (\theta, s)`, and its structured form.
+
+    The costate starts from :math:`\nabla \Psi(x(t_0 + \Delta))`; the switch
+    costs add :math:`\partial \Phi_i/\partial \theta_i` and
+    :math:`\partial \Phi_i/\partial \theta_{i-1}`; the switch times get
+    :math:`\partial J/\partial s_i = \partial J/\partial h_{i-1} - \partial J/\partial h_i`.
+
+    Raises
+    ------
+    SimulationError
+        If the gradient is not finite.
+    """
+    P = sweep.problem
+    off = P.layout.offsets
+    thetas = sweep.thetas
+    traj = sweep.trajectory
+    lam_end = np.asarray(P.terminal_cost.grad_x(traj.x[-1], sweep.env), dtype=float)
+    lam, gth, gdur = backward(sweep, lam_end)
+    for i, c in enumerate(P.switch_costs):
+        g_cur, g_prev = c.grad(thetas[i + 1], thetas[i])
+        gth[off[i + 1] : off[i + 2]] += g_cur
+        gth[off[i] : off[i + 1]] += g_prev
+    gs = gdur[:-1] - gdur[1:]
+    grad = np.concatenate((gth, gs))
+    if not np.isfinite(grad).all():
+        raise SimulationError("the adjoint sweep produced a non-finite gradient")
+    structured = Gradient([gth[off[i] : off[i + 1]].copy() for i in range(P.n_intervals)], gs.copy(), gdur, lam)
+    return grad, structured
+
+
+def nonlinear_constraints(evaluation, jacobian: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+    r"""Values (and Jacobian over ``z``) of a problem's nonlinear constraints at an evaluated plan.
+
+    Terminal constraints contribute their components :math:`g_j(x(t_0 + \Delta))`;
+    each path constraint one value, the KS aggregate of its node values
+    (see :mod:`sqpbmpc.constraints`). Jacobian rows come from adjoint sweeps
+    of the evaluation's own simulation: the costate starts from
+    :math:`\nabla g_j` (terminal) or collects the KS-weighted node gradients
+    (path), with the running cost switched off.
+
+    Parameters
+    ----------
+    evaluation : Evaluation
+        An evaluated plan (:func:`~sqpbmpc.evaluation.evaluate`); its
+        environment data are those the constraints see.
+    jacobian : bool, default False
+        Also compute :math:`\partial h / \partial z`.
+
+    Returns
+    -------
+    h : ndarray, shape (m,)
+        Constraint values; the plan satisfies them when ``h <= 0``.
+    jac : ndarray, shape (m, dim z) or None
+        :math:`\partial h / \partial z`, if requested.
+
+    Raises
+    ------
+    SimulationError
+        If a constraint value is not finite.
+    """
+    sweep = evaluation.sweep
+    P = sweep.problem
+    env = sweep.env
+    traj = evaluation.trajectory
+    lay = P.layout
+    off = lay.offsets
+    vals, rows = [], []
+    n = traj.x.shape[1]
+    for c in P.constraints.nonlinear:
+        if isinstance(c, TerminalConstraint):
+            g = c.values(traj.x[-1], env)
+            vals.extend(g)
+            if jacobian:
+                G = c.jacobian(traj.x[-1], env).reshape(g.size, n)
+                for gj in G:
+                    _, gth, gdur = backward(sweep, gj, 0.0)
+                    rows.append(np.concatenate((gth, gdur[:-1] - gdur[1:])))
+            continue
+        X, iv = traj.x[1:], traj.interval[1:]  # the nodes after t0
+        cv = c.node_values(X, sweep.thetas, iv, env)
+        cmax = float(cv.max())
+        w = np.exp(c.rho * (cv - cmax))
+        total = w.sum()
+        vals.append(cmax + np.log(total) / c.rho)
+        if jacobian:
+            w /= total
+            Jx, Jp = c.node_jacobians(X, sweep.thetas, iv, env)
+            src = np.zeros((traj.x.shape[0], n))
+            gth_direct = np.zeros(lay.n_theta)
+            for k in range(X.shape[0]):  # node by node: sums in a fixed order, whatever the batch
+                src[k + 1] = w[k] @ Jx[k]
+            for i, Jpi in enumerate(Jp):
+                if lay.n_params[i]:
+                    for wk, J in zip(w[iv == i], Jpi):
+                        gth_direct[off[i]:off[i + 1]] += wk @ J
+            _, gth, gdur = backward(sweep, np.zeros(n), 0.0, src)
+            rows.append(np.concatenate((gth + gth_direct, gdur[:-1] - gdur[1:])))
+    h = np.array(vals, dtype=float)
+    if not np.all(np.isfinite(h)):
+        raise SimulationError("a nonlinear constraint is not finite at this plan")
+    return h, (np.array(rows).reshape(h.size, lay.size) if jacobian else None)

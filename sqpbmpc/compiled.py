@@ -73,11 +73,11 @@ from typing import Any, Callable
 import numpy as np
 
 from .adjoint import rk4_adjoint
-from .exceptions import InvalidArgumentError, ProblemDefinitionError
+from .exceptions import InvalidArgumentError, ProblemDefinitionError, SimulationError
 from .jit import JIT_OPTIONS, require_numba
 from .simulate import rk4_forward
 
-__all__ = ["CompiledModel", "check_model"]
+__all__ = ["CompiledModel", "PythonModel", "check_model"]
 
 
 @functools.lru_cache(maxsize=None)
@@ -299,6 +299,64 @@ class CompiledModel:
             node_src = np.zeros((0, stages.shape[2]))
         return self._entry_points()[1](stages, kf, kl, _c_float(dur), int(K), _c_float(th), off, env,
                                        _c_float(lam_end), float(cost_weight), _c_float(node_src))
+
+
+class PythonModel:
+    """A problem's Python behaviors and running costs behind the kernels' narrow interface.
+
+    The plain path of :func:`~sqpbmpc.evaluation.evaluate`: the same two kernels
+    as :class:`CompiledModel`, interpreted, calling the problem's
+    :class:`~sqpbmpc.Behavior` and :class:`~sqpbmpc.RunningCost` objects. An
+    :class:`ArithmeticError` raised by user code (``OverflowError`` of Python
+    floats, ``math.exp``, ...) is a non-finite simulation like an ``inf``, and
+    reported as a :class:`~sqpbmpc.SimulationError` naming the interval.
+
+    Parameters
+    ----------
+    behaviors : sequence of Behavior
+        One per interval.
+    running_costs : sequence of RunningCost
+        One per interval.
+    """
+
+    __slots__ = ("_behaviors", "_running")
+
+    def __init__(self, behaviors, running_costs):
+        self._behaviors = tuple(behaviors)
+        self._running = tuple(running_costs)
+
+    def rhs(self, i, x, th, env, f_out):
+        """Write :math:`f_i(x, \\theta_i)` into ``f_out`` and return :math:`L_i(x, \\theta_i, O)`."""
+        try:
+            f_out[:] = self._behaviors[i].dynamics(x, th)
+            return float(self._running[i].fun(x, th, env))
+        except ArithmeticError as exc:
+            raise SimulationError(f"interval {i} ({self._behaviors[i].name}) raised {exc!r}", interval=i) from exc
+
+    def jac(self, i, x, th, env, fx, fp, lx, lp):
+        """Write :math:`f_x, f_\\theta, L_x, L_\\theta` of interval ``i`` into the given arrays."""
+        b = self._behaviors[i]
+        c = self._running[i]
+        try:
+            fx[:] = b.jac_x(x, th)
+            fp[:] = b.jac_params(x, th)
+            lx[:] = c.grad_x(x, th, env)
+            lp[:] = c.grad_params(x, th, env)
+        except ArithmeticError as exc:
+            raise SimulationError(f"interval {i} ({b.name}) raised {exc!r}", interval=i) from exc
+
+    def forward(self, x0, dur, K, th, off, env):
+        """:func:`~sqpbmpc.simulate.rk4_forward` with :meth:`rhs` (floating-point warnings silenced)."""
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            return rk4_forward(x0, dur, K, th, off, env, self.rhs)
+
+    def adjoint(self, stages, kf, kl, dur, K, th, off, env, lam_end, cost_weight=1.0, node_src=None):
+        """:func:`~sqpbmpc.adjoint.rk4_adjoint` with :meth:`jac`."""
+        if node_src is None:
+            node_src = np.zeros((0, stages.shape[2]))
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            return rk4_adjoint(stages, kf, kl, dur, K, th, off, env, self.jac, lam_end, float(cost_weight),
+                               node_src)
 
 
 def _in_place_adapters(rhs, jac):

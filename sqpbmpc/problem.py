@@ -16,21 +16,19 @@ A :class:`SwitchedProblem` is immutable; the receding-horizon state lives in
 
 from __future__ import annotations
 
-import math
-import time
-from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .adjoint import Gradient, rk4_adjoint
-from .compiled import CompiledModel, check_model
-from .constraints import ConstraintSet, TerminalConstraint, compile_constraints
+from .adjoint import Gradient
+from .compiled import CompiledModel, PythonModel, check_model
+from .constraints import ConstraintSet, compile_constraints
 from .derivatives import fd_gradient, fd_jacobian
 from .exceptions import InvalidArgumentError, ProblemDefinitionError, SimulationError
 from .feasible import FeasibleSet
+from .evaluation import Evaluation, evaluate
 from .layout import Layout, _as_finite_float, _as_float_vector
-from .simulate import Trajectory, rk4_forward
+from .simulate import Trajectory
 
 __all__ = [
     "Behavior",
@@ -38,7 +36,6 @@ __all__ = [
     "TerminalCost",
     "SwitchCost",
     "SwitchedProblem",
-    "Evaluation",
 ]
 
 
@@ -257,49 +254,6 @@ def _as_running_cost(obj) -> RunningCost:
     return obj if isinstance(obj, RunningCost) else RunningCost(obj)
 
 
-@dataclass(frozen=True)
-class Evaluation:
-    """Cost (and optionally gradient) at one point of the relative decision vector.
-
-    Attributes
-    ----------
-    fun : float
-        The cost :math:`J`.
-    grad : ndarray or None
-        :math:`\\nabla_z J` over ``z = (theta, tau - t0)``, if requested.
-    trajectory : Trajectory
-        The simulated plan.
-    gradient : Gradient or None
-        The structured gradient with costates, if requested.
-    time_forward, time_backward : float
-        Seconds spent in the forward simulation and in the adjoint sweep.
-    """
-
-    fun: float
-    grad: np.ndarray | None
-    trajectory: Trajectory
-    gradient: Gradient | None
-    time_forward: float = 0.0
-    time_backward: float = 0.0
-    _sweep: Any = field(default=None, repr=False, compare=False)
-    _backward: Any = field(default=None, repr=False, compare=False)
-    _thetas: Any = field(default=None, repr=False, compare=False)
-
-    def with_gradient(self) -> "Evaluation":
-        """This evaluation with its gradient, from the stored forward sweep (no new simulation).
-
-        Raises
-        ------
-        SimulationError
-            If the adjoint sweep produces a non-finite gradient.
-        """
-        if self.grad is not None:
-            return self
-        if self._sweep is None:
-            raise InvalidArgumentError("this evaluation kept no forward sweep to differentiate")
-        return self._sweep(self)
-
-
 class SwitchedProblem:
     r"""A string of ``N + 1`` behaviors with costs, bounds and a horizon.
 
@@ -425,6 +379,7 @@ class SwitchedProblem:
         if compiled is not None and not isinstance(compiled, CompiledModel):
             raise ProblemDefinitionError(f"compiled must be a CompiledModel or None, got {type(compiled).__name__}")
         self._compiled = compiled
+        self._python_model = PythonModel(self._behaviors, self._running)
         try:
             constraints = tuple(constraints)
         except TypeError as exc:
@@ -594,62 +549,6 @@ class SwitchedProblem:
                 self._feasible_sets[key] = fs
         return fs
 
-    def nonlinear_constraints(self, ev: "Evaluation", env: Any = None,
-                              jacobian: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
-        r"""Values (and Jacobian over ``z``) of the nonlinear constraints at an evaluated plan.
-
-        Terminal constraints contribute their components :math:`g_j(x(t_0 + \Delta))`;
-        each path constraint one value, the KS aggregate of its node values
-        (see :mod:`sqpbmpc.constraints`). Jacobian rows come from adjoint sweeps
-        of the evaluation's own simulation: the costate starts from
-        :math:`\nabla g_j` (terminal) or collects the KS-weighted node gradients
-        (path), with the running cost switched off.
-
-        Returns
-        -------
-        h : ndarray, shape (m,)
-            Constraint values; the plan satisfies them when ``h <= 0``.
-        jac : ndarray, shape (m, dim z) or None
-            :math:`\partial h / \partial z`, if requested.
-        """
-        traj = ev.trajectory
-        lay = self._layout
-        vals, rows = [], []
-        n = traj.x.shape[1]
-        for c in self._cons.nonlinear:
-            if isinstance(c, TerminalConstraint):
-                g = c.values(traj.x[-1], env)
-                vals.extend(g)
-                if jacobian:
-                    G = c.jacobian(traj.x[-1], env).reshape(g.size, n)
-                    for gj in G:
-                        _, gth, gdur = ev._backward(gj, 0.0)
-                        rows.append(np.concatenate((gth, gdur[:-1] - gdur[1:])))
-                continue
-            X, iv = traj.x[1:], traj.interval[1:]  # the nodes after t0
-            cv = c.node_values(X, ev._thetas, iv, env)
-            cmax = float(cv.max())
-            w = np.exp(c.rho * (cv - cmax))
-            total = w.sum()
-            vals.append(cmax + np.log(total) / c.rho)
-            if jacobian:
-                w /= total
-                Jx, Jp = c.node_jacobians(X, ev._thetas, iv, env)
-                src = np.zeros((traj.x.shape[0], n))
-                gth_direct = np.zeros(lay.n_theta)
-                for k in range(X.shape[0]):  # node by node: sums in a fixed order, whatever the batch
-                    src[k + 1] = w[k] @ Jx[k]
-                for i, Jpi in enumerate(Jp):
-                    if lay.n_params[i]:
-                        for wk, J in zip(w[iv == i], Jpi):
-                            gth_direct[self._off[i]:self._off[i + 1]] += wk @ J
-                _, gth, gdur = ev._backward(np.zeros(n), 0.0, src)
-                rows.append(np.concatenate((gth + gth_direct, gdur[:-1] - gdur[1:])))
-        h = np.array(vals, dtype=float)
-        if not np.all(np.isfinite(h)):
-            raise SimulationError("a nonlinear constraint is not finite at this plan")
-        return h, (np.array(rows).reshape(h.size, lay.size) if jacobian else None)
-
     @property
     def compiled(self) -> CompiledModel | None:
         """The compiled model used by :meth:`evaluate`, if any."""
@@ -734,122 +633,24 @@ class SwitchedProblem:
         self._probed.add(n)
 
     # ------------------------------------------------------------ evaluation
-    # An arithmetic error raised by user code (OverflowError of Python floats, math.exp, ...)
-    # is a non-finite simulation like an inf, and reported the same way.
-    # The narrow functions of the kernels (sqpbmpc.simulate, sqpbmpc.adjoint), in Python.
-    def _rhs(self, i, x, th, env, f_out):
-        try:
-            f_out[:] = self._behaviors[i].dynamics(x, th)
-            return float(self._running[i].fun(x, th, env))
-        except ArithmeticError as exc:
-            raise SimulationError(f"interval {i} ({self._behaviors[i].name}) raised {exc!r}", interval=i) from exc
-
-    def _jac(self, i, x, th, env, fx, fp, lx, lp):
-        b = self._behaviors[i]
-        c = self._running[i]
-        try:
-            fx[:] = b.jac_x(x, th)
-            fp[:] = b.jac_params(x, th)
-            lx[:] = c.grad_x(x, th, env)
-            lp[:] = c.grad_params(x, th, env)
-        except ArithmeticError as exc:
-            raise SimulationError(f"interval {i} ({b.name}) raised {exc!r}", interval=i) from exc
+    @property
+    def python_model(self) -> PythonModel:
+        """The behaviors and running costs as the kernels' plain (interpreted) model."""
+        return self._python_model
 
     def evaluate(self, x0: np.ndarray, t0: float, z: np.ndarray, env: Any = None,
                  gradient: bool = False) -> Evaluation:
-        r"""Cost, and optionally gradient, at a relative decision vector (no validation).
+        """:func:`sqpbmpc.evaluation.evaluate` of this problem: cost, and optionally gradient, at ``z`` (no validation).
 
-        This is the fast entry point used by the optimizers: ``x0`` must be a
-        finite float vector and ``z = (theta, tau - t0)`` a float vector of
-        length :attr:`layout.size <Layout.size>` whose switch part is ordered in
-        :math:`[0, \Delta]`. Negative durations are integrated backwards (the
-        smooth extension of the cost), which finite-difference checks may use.
-
-        With ``gradient=False`` the forward sweep is kept, so that
-        :meth:`Evaluation.with_gradient` can add the gradient later without
-        simulating again (a line search evaluates trial points this way).
-
-        With a :attr:`compiled` model, the simulation and the adjoint sweep run
-        compiled when ``env`` is ``None`` or an array; the switch and terminal
-        costs always come from the Python objects, with ``env`` as given.
+        ``z = (theta, tau - t0)`` is the relative decision vector; see
+        :func:`~sqpbmpc.evaluation.evaluate` for what it must satisfy.
 
         Raises
         ------
         SimulationError
-            If a state or cost becomes non-finite; the message names the
-            interval and the time.
+            If a state or cost becomes non-finite.
         """
-        lay = self._layout
-        th = z[: lay.n_theta]
-        s = z[lay.n_theta :]
-        edges = np.concatenate(([0.0], s, [self._horizon]))
-        dur = edges[1:] - edges[:-1]
-        K = self._K
-        t_start = time.perf_counter()
-        env_c = None if self._compiled is None else self._compiled.env_array(env)
-        if env_c is not None:
-            xs, stages, kf, kl, lint, bad = self._compiled.forward(x0, dur, K, th, self._off, env_c)
-        else:
-            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-                xs, stages, kf, kl, lint, bad = rk4_forward(x0, dur, K, th, self._off, env, self._rhs)
-        if bad >= 0:
-            i, k = divmod(bad, K)
-            t_bad = t0 + edges[i] + k * dur[i] / K
-            raise SimulationError(
-                f"the simulation became non-finite in interval {i} ({self._behaviors[i].name}) "
-                f"in the step starting at t = {t_bad:.6g}",
-                interval=i,
-                time=t_bad,
-            )
-        thetas = [th[self._off[i] : self._off[i + 1]] for i in range(lay.n_intervals)]
-        phi = sum(float(c.fun(thetas[i + 1], thetas[i])) for i, c in enumerate(self._switch))
-        x_end = xs[-1]
-        psi = float(self._terminal.fun(x_end, env))
-        if not (math.isfinite(phi) and math.isfinite(psi)):
-            raise SimulationError(
-                f"the {'switch' if not math.isfinite(phi) else 'terminal'} cost is not finite",
-                interval=lay.n_intervals - 1,
-                time=t0 + self._horizon,
-            )
-        grid_k = self._grid_k
-
-        def times():
-            return t0 + np.append(np.repeat(edges[:-1], K) + np.repeat(dur, K) * grid_k / K, edges[-1])
-
-        traj = Trajectory(times, xs, self._grid_interval.copy(), lint, phi, psi)
-        J = traj.cost
-        t_forward = time.perf_counter() - t_start
-
-        empty_src = np.zeros((0, x0.shape[0]))
-
-        def backward(lam_end, cost_weight=1.0, node_src=empty_src):
-            """The adjoint sweep over this forward simulation: (costates, dJ/dtheta, dJ/dh)."""
-            if env_c is not None:
-                return self._compiled.adjoint(stages, kf, kl, dur, K, th, self._off, env_c, lam_end,
-                                              cost_weight, node_src)
-            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-                return rk4_adjoint(stages, kf, kl, dur, K, th, self._off, env, self._jac, lam_end,
-                                   float(cost_weight), node_src)
-
-        def sweep(ev: Evaluation) -> Evaluation:
-            t_back = time.perf_counter()
-            lam_end = np.asarray(self._terminal.grad_x(x_end, env), dtype=float)
-            lam, gth, gdur = backward(lam_end)
-            for i, c in enumerate(self._switch):
-                g_cur, g_prev = c.grad(thetas[i + 1], thetas[i])
-                gth[self._off[i + 1] : self._off[i + 2]] += g_cur
-                gth[self._off[i] : self._off[i + 1]] += g_prev
-            gs = gdur[:-1] - gdur[1:]
-            grad = np.concatenate((gth, gs))
-            if not np.isfinite(grad).all():
-                raise SimulationError("the adjoint sweep produced a non-finite gradient")
-            structured = Gradient([gth[self._off[i] : self._off[i + 1]].copy() for i in range(lay.n_intervals)],
-                                  gs.copy(), gdur, lam)
-            return Evaluation(ev.fun, grad, ev.trajectory, structured, ev.time_forward,
-                              time.perf_counter() - t_back, ev._sweep, ev._backward, ev._thetas)
-
-        ev = Evaluation(J, None, traj, None, t_forward, 0.0, sweep, backward, thetas)
-        return sweep(ev) if gradient else ev
+        return evaluate(self, x0, t0, z, env, gradient)
 
     def _prepare(self, x0, t0, theta, tau) -> tuple[np.ndarray, float, np.ndarray]:
         t0 = self._validate_t0(t0)

@@ -27,9 +27,12 @@ the interpreter or compiled, and allocates nothing per stage.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any
+
 import numpy as np
 
-__all__ = ["Trajectory", "rk4_forward", "rk4_step", "RK4_B", "RK4_C"]
+__all__ = ["Trajectory", "ForwardSweep", "rk4_forward", "rk4_step", "RK4_B", "RK4_C"]
 
 #: RK4 weights ``b_j``.
 RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
@@ -190,3 +193,49 @@ class Trajectory:
     def cost(self) -> float:
         """The total cost :math:`J`."""
         return float(self.running_cost.sum() + self.switch_cost + self.terminal_cost)
+
+
+@dataclass(frozen=True, eq=False)
+class ForwardSweep:
+    """One forward simulation of a plan, with everything its adjoint sweeps need.
+
+    Made by :func:`sqpbmpc.evaluation.evaluate`; read by the backward sweeps of
+    :mod:`sqpbmpc.adjoint`. Nothing in it is modified after the simulation.
+
+    Attributes
+    ----------
+    problem : SwitchedProblem
+        The simulated problem.
+    model : PythonModel or CompiledModel
+        The kernels that ran (:mod:`sqpbmpc.compiled`); the adjoint runs the same.
+    env : object
+        The environment data :math:`O(t_0)` as given (for the terminal, switch
+        and constraint functions).
+    env_kernel : object
+        The environment as the model's kernels take it.
+    x0 : ndarray
+        Initial state.
+    th : ndarray
+        All parameters, concatenated.
+    thetas : list of ndarray
+        Views of ``th``, one per interval.
+    dur : ndarray, shape (N + 1,)
+        Interval durations.
+    stages, kf, kl : ndarray
+        The stage states, derivatives and running costs of :func:`rk4_forward`.
+    trajectory : Trajectory
+        The simulated plan.
+    """
+
+    problem: Any
+    model: Any
+    env: Any
+    env_kernel: Any
+    x0: np.ndarray
+    th: np.ndarray
+    thetas: list
+    dur: np.ndarray
+    stages: np.ndarray
+    kf: np.ndarray
+    kl: np.ndarray
+    trajectory: Trajectory

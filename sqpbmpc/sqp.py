@@ -32,6 +32,7 @@ from typing import Any, Callable, Iterator, Mapping
 
 import numpy as np
 
+from .adjoint import nonlinear_constraints
 from .exceptions import InvalidArgumentError, SimulationError
 from .hessian import DampedBFGS
 from .options import SQPOptions
@@ -186,7 +187,7 @@ def solve_sqp(
         if not nonlinear:
             return no_constraints
         t = time.perf_counter()
-        h, Jh = problem.nonlinear_constraints(ev, env, jacobian=jac)
+        h, Jh = nonlinear_constraints(ev, jacobian=jac)
         cnt.t_adj += time.perf_counter() - t
         return h, Jh
 

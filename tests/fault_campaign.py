@@ -49,7 +49,6 @@ from typing import Callable
 import numpy as np
 import qpsolvers
 
-import sqpbmpc.mpc as mpc_module
 from sqpbmpc import (
     Behavior,
     InvalidArgumentError,
@@ -467,14 +466,14 @@ def _unfiltered_nan_held(st, true, ctl):
 
 # ---------------------------------------------------------------------------- SQP faults (a bug guard)
 @contextlib.contextmanager
-def patched_solve_sqp(fake):
-    """Replace the SQP the controller calls (the controller's own reference to it) while active."""
-    real = mpc_module.solve_sqp
-    mpc_module.solve_sqp = lambda *a, **k: fake(real, *a, **k)
+def patched_optimizer(ctl, fake):
+    """Wrap the controller's optimizer in ``fake(real, *args, **kwargs)`` while active."""
+    real = ctl.optimizer
+    ctl.optimizer = lambda *a, **k: fake(real, *a, **k)
     try:
         yield
     finally:
-        mpc_module.solve_sqp = real
+        ctl.optimizer = real
 
 
 def _sqp_entry(name: str, fault: str, handled: str, fake: Callable, expect_fault: str,
@@ -485,7 +484,7 @@ def _sqp_entry(name: str, fault: str, handled: str, fake: Callable, expect_fault
         stack = contextlib.ExitStack()
 
         def inject(k):
-            stack.enter_context(patched_solve_sqp(fake))
+            stack.enter_context(patched_optimizer(ctl, fake))
             return None, stack.close
 
         def expect(st):

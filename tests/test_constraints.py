@@ -10,6 +10,7 @@ import qpsolvers
 import sqpbmpc
 from sqpbmpc import (LinearConstraint, PathConstraint, ProblemDefinitionError, SQPOptions, TerminalConstraint,
                      dwell_time, linear_constraint, pinned, rate_limit, shared, solve_sqp)
+from sqpbmpc.adjoint import nonlinear_constraints
 from sqpbmpc.feasible import FeasibleSet
 from sqpbmpc.problems import navigation_problem
 from sqpbmpc.problems.navigation import clearance_constraint
@@ -101,12 +102,12 @@ def test_infeasible_constraint_sets_are_rejected():
 
 
 def _fd_jac(P, x0, z, env):
-    J = np.zeros((P.nonlinear_constraints(P.evaluate(x0, 0.0, z, env), env)[0].size, z.size))
+    J = np.zeros((nonlinear_constraints(P.evaluate(x0, 0.0, z, env))[0].size, z.size))
     for j in range(z.size):
         e = np.zeros_like(z)
         e[j] = 1e-6
-        hp = P.nonlinear_constraints(P.evaluate(x0, 0.0, z + e, env), env)[0]
-        hm = P.nonlinear_constraints(P.evaluate(x0, 0.0, z - e, env), env)[0]
+        hp = nonlinear_constraints(P.evaluate(x0, 0.0, z + e, env))[0]
+        hm = nonlinear_constraints(P.evaluate(x0, 0.0, z - e, env))[0]
         J[:, j] = (hp - hm) / 2e-6
     return J
 
@@ -145,7 +146,7 @@ def test_constraint_gradients_match_finite_differences(analytic, rng):
         env = sc.sense(x0)
         z = np.r_[rng.uniform([0.2, -1.5], [1.4, 1.5]), rng.uniform([0.2, -1.5], [1.4, 1.5]),
                   rng.uniform([0.2, -1.5], [1.4, 1.5]), np.sort(rng.uniform(0.1, 2.9, 2))]
-        h, J = P.nonlinear_constraints(P.evaluate(x0, 0.0, z, env), env, jacobian=True)
+        h, J = nonlinear_constraints(P.evaluate(x0, 0.0, z, env), jacobian=True)
         fd = _fd_jac(P, x0, z, env)
         worst = max(worst, np.max(np.abs(J - fd)) / max(1.0, np.max(np.abs(fd))))
     assert worst <= 1e-6, worst
@@ -290,7 +291,7 @@ def test_vectorized_path_constraint_matches_node_by_node(rng):
         _, P = nav_with([con], N=2)
         for z in plans:
             ev = P.evaluate(x0, 0.0, z, env, gradient=True)
-            out.setdefault(name, []).append(P.nonlinear_constraints(ev, env, jacobian=True))
+            out.setdefault(name, []).append(nonlinear_constraints(ev, jacobian=True))
         if name == "node":
             fd = _fd_jac(P, x0, z, env)
             np.testing.assert_allclose(out[name][-1][1], fd, rtol=1e-5, atol=1e-6 * max(1.0, np.abs(fd).max()))
