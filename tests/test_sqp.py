@@ -196,6 +196,23 @@ def test_failing_backend_still_gives_feasible_honest_result(mode):
     assert res.success, res
 
 
+def test_a_qp_step_without_descent_is_reported_when_the_gradient_step_takes_over():
+    """A backend that returns the zero step: no QP fails, the projected-gradient fallback says why it ran."""
+    sc = navigation_problem("forest", 2)
+
+    def zero_step(problem):
+        sol = qpsolvers.Solution(problem)
+        sol.x = np.zeros(problem.q.shape)
+        sol.found = True
+        return sol
+
+    res = solve_sqp(sc.problem, sc.x0, 0.0, sc.theta0, sc.initial_tau(), sc.sense(sc.x0), qp_solver=zero_step,
+                    options=SQPOptions(max_iter=3, qp_fallbacks=()))
+    assert res.nit == 3 and res.fallbacks == ["gradient"] * 3
+    assert res.qp_failures == 0
+    assert "3 QP step(s) gave no descent; the projected-gradient step took over" in res.message
+
+
 def test_unknown_backend_lists_available():
     P, _ = wait_then_go()
     with pytest.raises(UnknownSolverError, match="available: .*osqp") as info:
