@@ -63,7 +63,7 @@ def test_navigation_gradient_matches_fd(n, rng):
         x0 = np.array([rng.uniform(0, 8), rng.uniform(-2, 2), rng.uniform(-np.pi, np.pi)])
         sck = type(sc)(**{**sc.__dict__, "x0": x0})
         scan = sc.sense(x0)
-        assert env_obj.name == "forest"
+        assert len(scan) and all(env_obj.clearance(p) <= 1e-9 and np.hypot(*(p - x0[:2])) <= 3.0 for p in scan)
         theta, tau = random_plan(sck, rng, special=SPECIALS[k % 4])
         worst = max(worst, _fd_check(sck, theta, tau, scan))
     assert worst <= 1e-6, worst
