@@ -34,7 +34,7 @@ from .mpc import MPCController, MPCStep
 from .evaluation import Evaluation
 from .problem import Behavior, RunningCost, SwitchCost, SwitchedProblem, TerminalCost
 from .hessian import DampedBFGS
-from .feasible import project_feasible
+from .feasible import plan_violation
 from .qp import available_qp_solvers, tolerance_options
 from .simulate import Trajectory
 from .options import SQPOptions
@@ -66,7 +66,7 @@ __all__ = [
     "SQPOptimizer",
     "DampedBFGS",
     "available_qp_solvers",
-    "project_feasible",
+    "plan_violation",
     "tolerance_options",
     "LinearConstraint",
     "TerminalConstraint",

@@ -11,6 +11,7 @@ from scipy.optimize import minimize
 
 import sqpbmpc
 from sqpbmpc import SQPOptions, UnknownSolverError, solve_sqp
+from sqpbmpc.feasible import project_feasible
 from sqpbmpc.problems import navigation_problem, orbit_problem
 
 BACKENDS = sqpbmpc.available_qp_solvers()
@@ -287,7 +288,7 @@ def test_projection_is_the_exact_euclidean_projection(rng):
     for _ in range(200):
         N = int(rng.integers(1, 6))
         z = rng.normal(scale=3.0, size=3 + N)
-        p = sqpbmpc.project_feasible(z, lb, ub, 3, 0.1, 4.0)
+        p = project_feasible(z, lb, ub, 3, 0.1, 4.0)
         G = np.zeros((N - 1, 3 + N))
         for k in range(N - 1):
             G[k, 3 + k], G[k, 4 + k] = 1.0, -1.0

@@ -28,6 +28,11 @@ Classes, exceptions and functions go through autodoc (and numpydoc). Data
 value: autodoc would show the docstring of the value's type (``str``,
 ``dict``) for data without a comment, and print long tables on one line.
 
+``:exclude:`` names subpackages documented by a directive of their own (the
+reference problems, installed as ``sqpbmpc.problems``), which are left out
+whether or not the package walk finds them (it does in a regular install, not
+in an editable one).
+
 ``:order:`` lists submodule names (relative to the package) that come first,
 in that order; the others follow alphabetically. It changes the reading order
 only, never what is documented. A submodule that fails to import, or an
@@ -69,8 +74,8 @@ class Entry:
     module: ModuleType | None  # the defining module (for data: the first to declare it)
 
 
-def public_modules(package: ModuleType, order: list[str]) -> list[ModuleType]:
-    """The package's public submodules, ``order`` first, the rest alphabetically."""
+def public_modules(package: ModuleType, order: list[str], exclude: tuple[str, ...] = ()) -> list[ModuleType]:
+    """The package's public submodules but ``exclude`` and theirs, ``order`` first, the rest alphabetically."""
     found: dict[str, ModuleType] = {}
 
     def failed(name: str) -> None:
@@ -78,7 +83,7 @@ def public_modules(package: ModuleType, order: list[str]) -> list[ModuleType]:
 
     for info in pkgutil.walk_packages(package.__path__, package.__name__ + ".", onerror=failed):
         rel = info.name[len(package.__name__) + 1 :]
-        if any(part.startswith("_") for part in rel.split(".")):
+        if any(part.startswith("_") for part in rel.split(".")) or rel.split(".")[0] in exclude:
             continue
         try:
             found[rel] = importlib.import_module(info.name)
@@ -194,7 +199,7 @@ def _heading(text: str) -> list[str]:
     return [text, "-" * len(text), ""]
 
 
-def package_rst(package: ModuleType, order: list[str]) -> tuple[list[str], list[Entry]]:
+def package_rst(package: ModuleType, order: list[str], exclude: tuple[str, ...] = ()) -> tuple[list[str], list[Entry]]:
     """The reStructuredText that documents ``package``, and every entry in it."""
     pkg = package.__name__
     exported = []
@@ -204,7 +209,7 @@ def package_rst(package: ModuleType, order: list[str]) -> tuple[list[str], list[
         else:
             logger.warning("public-api: %s.__all__ lists %r, which it does not define", pkg, name,
                            type="public_api")
-    modules = public_modules(package, order)
+    modules = public_modules(package, order, exclude)
     homes = {n: _home(n, getattr(package, n), modules) for n in exported}
     top = [Entry(f"{pkg}.{n}", n, getattr(package, n), homes[n]) for n in exported]
 
@@ -253,7 +258,7 @@ class PublicAPI(SphinxDirective):
     """``.. public-api:: package`` with an optional ``:order:`` of submodules."""
 
     required_arguments = 1
-    option_spec = {"order": directives.unchanged}
+    option_spec = {"order": directives.unchanged, "exclude": directives.unchanged}
 
     def run(self):
         name = self.arguments[0]
@@ -264,7 +269,8 @@ class PublicAPI(SphinxDirective):
                            type="public_api")
             return []
         _pages(self.env).add(self.env.docname)
-        lines, entries = package_rst(package, self.options.get("order", "").split())
+        lines, entries = package_rst(package, self.options.get("order", "").split(),
+                                     tuple(self.options.get("exclude", "").split()))
         nodes = self.parse_text_to_nodes("\n".join(lines), allow_section_headings=True)
         py = self.env.get_domain("py")
         for entry in entries:
