@@ -1,0 +1,939 @@
+r"""One-source symbolic models: SymPy expressions in, exact derivatives and compiled kernels out.
+
+A model is written once, as SymPy expressions in named state and parameter
+symbols:
+
+>>> import sympy as sp
+>>> from sqpbmpc import symbolic
+>>> x, y, h, v, w = sp.symbols("x y h v w")
+>>> arc = symbolic.behavior([x, y, h], [v, w], [v * sp.cos(h), v * sp.sin(h), w], name="arc")
+>>> arc
+SymbolicBehavior(name='arc', n_state=3, n_params=2)
+>>> arc.jac_params([0.0, 0.0, 0.0], [2.0, 0.5])
+array([[1., 0.],
+       [0., 0.],
+       [0., 1.]])
+
+and everything else is generated from the same expressions:
+
+- the derivatives :math:`\partial f/\partial x`, :math:`\partial f/\partial\theta`,
+  :math:`\partial L/\partial x`, :math:`\partial L/\partial\theta`,
+  :math:`\partial\Psi/\partial x` (and the switch cost's two gradients), by
+  :func:`sympy.diff`;
+- plain NumPy functions of them, the objects' callables: a
+  :class:`SymbolicBehavior` *is* a :class:`~sqpbmpc.Behavior`, a
+  :class:`SymbolicRunningCost` a :class:`~sqpbmpc.RunningCost`, and so on, with
+  every derivative supplied (``jac_x_supplied`` is true), so that
+  :class:`~sqpbmpc.SwitchedProblem` and :func:`~sqpbmpc.check_derivatives` take
+  them unchanged;
+- the in-place kernels of :mod:`sqpbmpc.compiled` for all intervals of a
+  problem at once (:func:`compiled_model`), compiled with :func:`numba.njit`.
+
+Code generation
+---------------
+Each generated function is the common-subexpression elimination
+(:func:`sympy.cse`) of all of its outputs together (the vector field and the
+running cost of an interval share :math:`\cos x_3`, its four derivative blocks
+share far more), printed line by line by a :class:`sympy.printing.numpy.NumPyPrinter`,
+which is what :func:`sympy.lambdify` with ``cse=True`` does, but as the text of
+a module of our own so that it can be compiled by numba and kept on disk. The
+compiled functions write only the entries that are not identically zero: the
+kernels hand their output arrays over zero-filled.
+
+Symbols are renamed to canonical ones (``_x0, _x1, ...`` for the state, ``_p0, ...``
+for the parameters) declared real, so that :math:`\frac{d}{dx}|x| = \operatorname{sign} x`
+and two models that differ only in their symbols' names are one model.
+
+Environment data
+----------------
+A running or terminal cost may depend on the environment :math:`O(t_0)`, an
+``(m, d)`` float array whose rows are, e.g., the points of a sensor scan,
+through terms summed over its rows, :func:`env_sum`:
+
+.. math::
+
+    \texttt{env\_sum}((o_1, \dots, o_d), g) = \sum_{k=1}^{m} g(x, \theta, o = O_{k,:}),
+
+as in the navigation problem's obstacle cost
+:math:`\rho_3 \sum_k e^{-\rho_4 |p - o_k|^2}`. Its derivatives are the sums of
+the derivatives of :math:`g`; the compiled kernels run one loop over the rows
+for all the sums of a function, the plain functions vectorize over them.
+
+What is supported
+-----------------
+Arithmetic and powers, ``exp``, ``log``, the trigonometric, inverse
+trigonometric and hyperbolic functions, ``atan2``, ``Abs``, ``sign``, ``Min``,
+``Max``, ``Heaviside`` and ``Piecewise`` (with relational conditions joined by
+``&``, ``|``, ``~``), numbers and the constants ``pi`` and ``E``. The
+derivatives of the functions that are not smooth are taken where they are
+(``DiracDelta`` terms are dropped). Anything else (a free symbol that is
+neither a state nor a parameter symbol, an undefined function, complex numbers
+or functions, sums, integrals, ...) is a :class:`~sqpbmpc.ProblemDefinitionError`
+that names it, raised when the object is made.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import sys
+import types
+from typing import Any, Sequence
+
+import numpy as np
+import sympy as sp
+from sympy.core.function import AppliedUndef
+from sympy.printing.numpy import NumPyPrinter
+
+from .compiled import CompiledModel
+from .exceptions import InvalidArgumentError, ProblemDefinitionError
+from .problem import Behavior, RunningCost, SwitchCost, TerminalCost
+
+__all__ = [
+    "t",
+    "env_sum",
+    "EnvSum",
+    "behavior",
+    "running_cost",
+    "terminal_cost",
+    "switch_cost",
+    "SymbolicBehavior",
+    "SymbolicRunningCost",
+    "SymbolicTerminalCost",
+    "SymbolicSwitchCost",
+    "compiled_model",
+    "model_for",
+]
+
+#: The absolute time :math:`t` (a real SymPy symbol).
+t = sp.Symbol("t", real=True)
+
+#: Version of the generated code's layout; part of every cache key.
+_CODEGEN_VERSION = 1
+
+
+def _canonical(prefix: str, count: int) -> list[sp.Symbol]:
+    return [sp.Symbol(f"_{prefix}{k}", real=True) for k in range(count)]
+
+
+_T = sp.Symbol("_t", real=True)
+
+#: Functions the generated code knows how to print and differentiate.
+_SMOOTH = (sp.exp, sp.log, sp.sin, sp.cos, sp.tan, sp.asin, sp.acos, sp.atan, sp.atan2, sp.sinh, sp.cosh,
+           sp.tanh, sp.asinh, sp.acosh, sp.atanh)
+_NONSMOOTH = (sp.Abs, sp.sign, sp.Min, sp.Max, sp.Heaviside, sp.Piecewise)
+_ALLOWED_FUNCTIONS = frozenset(_SMOOTH + _NONSMOOTH)
+_COMPLEX_FUNCTIONS = (sp.re, sp.im, sp.arg, sp.conjugate)
+
+
+# --------------------------------------------------------------------------- environment sums
+class EnvSum(sp.Expr):
+    r"""A term summed over the rows of the environment array: :math:`\sum_k g(O_{k,:})`.
+
+    Made by :func:`env_sum`; ``args`` are the summand :math:`g`, written in the
+    canonical row symbols ``_o0 .. _o{d-1}``, and the row width ``d``. It
+    differentiates termwise and cannot be nested.
+    """
+
+    is_commutative = True
+    is_real = True
+
+    def __new__(cls, inner, width):
+        inner = sp.sympify(inner)
+        width = sp.Integer(width)
+        if inner.has(EnvSum):
+            raise ProblemDefinitionError("env_sum terms cannot be nested")
+        if inner == 0:
+            return sp.S.Zero
+        return super().__new__(cls, inner, width)
+
+    @property
+    def inner(self) -> sp.Expr:
+        """The summand, in the canonical row symbols."""
+        return self.args[0]
+
+    @property
+    def width(self) -> int:
+        """The number of columns of a row."""
+        return int(self.args[1])
+
+    @property
+    def row_symbols(self) -> list[sp.Symbol]:
+        """The canonical row symbols ``_o0 .. _o{d-1}`` bound by the sum."""
+        return _canonical("o", self.width)
+
+    @property
+    def free_symbols(self) -> set:
+        return self.inner.free_symbols - set(self.row_symbols)
+
+    def _eval_derivative(self, s):
+        return EnvSum(sp.diff(self.inner, s), self.width)
+
+    def _sympystr(self, printer) -> str:
+        return f"env_sum({printer._print(self.inner)})"
+
+
+def env_sum(row: Sequence[sp.Symbol] | sp.Symbol, expr) -> sp.Expr:
+    r"""The sum of ``expr`` over the rows of the environment array.
+
+    Parameters
+    ----------
+    row : sequence of d SymPy symbols, or one symbol
+        Names for the columns of one row :math:`O_{k,:}` of the ``(m, d)``
+        environment array; they are bound inside the sum only.
+    expr : SymPy expression
+        The summand :math:`g(x, \theta, o)`, in the state, parameter and row
+        symbols (and :data:`t`).
+
+    Returns
+    -------
+    SymPy expression
+        :math:`\sum_{k=1}^m g(x, \theta, O_{k,:})` (zero for an empty array),
+        for use in :func:`running_cost` and :func:`terminal_cost`.
+
+    Raises
+    ------
+    ProblemDefinitionError
+        If ``row`` is not a sequence of distinct symbols, or the sums are nested.
+
+    Examples
+    --------
+    The navigation problem's obstacle term over scan points :math:`o_k`:
+
+    >>> import sympy as sp
+    >>> x, y, ox, oy = sp.symbols("x y ox oy")
+    >>> env_sum((ox, oy), 50 * sp.exp(-4 * ((x - ox) ** 2 + (y - oy) ** 2)))
+    env_sum(50*exp(-4*(-_o0 + x)**2 - 4*(-_o1 + y)**2))
+    """
+    if isinstance(row, sp.Symbol):
+        row = (row,)
+    row = tuple(row)
+    if not row or not all(isinstance(s, sp.Symbol) for s in row) or len(set(row)) != len(row):
+        raise ProblemDefinitionError(f"env_sum needs a sequence of distinct symbols for a row, got {row!r}")
+    inner = _sympify(expr, "env_sum")
+    return EnvSum(inner.xreplace(dict(zip(row, _canonical("o", len(row))))), len(row))
+
+
+# --------------------------------------------------------------------------- definitions
+def _sympify(expr, what: str) -> sp.Expr:
+    try:
+        return sp.sympify(expr, strict=True)
+    except (sp.SympifyError, TypeError) as exc:
+        raise ProblemDefinitionError(f"{what}: {expr!r} is not a SymPy expression") from exc
+
+
+def _symbols(seq, what: str) -> tuple[sp.Symbol, ...]:
+    if isinstance(seq, sp.Symbol):
+        seq = (seq,)
+    try:
+        out = tuple(seq)
+    except TypeError as exc:
+        raise ProblemDefinitionError(f"{what} must be a sequence of SymPy symbols") from exc
+    for s in out:
+        if not isinstance(s, sp.Symbol):
+            raise ProblemDefinitionError(f"{what} must hold SymPy symbols, got {s!r}")
+        if s == t:
+            raise ProblemDefinitionError(f"{what} cannot hold the time symbol t")
+    if len(set(out)) != len(out):
+        raise ProblemDefinitionError(f"{what} holds a symbol twice: {out}")
+    return out
+
+
+def _names(syms) -> str:
+    return ", ".join(sorted(str(s) for s in syms))
+
+
+def _check_supported(expr: sp.Expr, what: str) -> None:
+    """Raise a ProblemDefinitionError naming the first part of ``expr`` that code generation cannot handle."""
+    for node in sp.preorder_traversal(expr):
+        if isinstance(node, AppliedUndef):
+            raise ProblemDefinitionError(f"{what}: the undefined function {node} is not supported")
+        if isinstance(node, _COMPLEX_FUNCTIONS):
+            raise ProblemDefinitionError(f"{what}: {node} is not a real function; models are real-valued")
+        if node is sp.I or (isinstance(node, sp.Number) and not node.is_extended_real):
+            raise ProblemDefinitionError(f"{what}: the complex number {node} is not supported")
+        if node in (sp.nan, sp.zoo):
+            raise ProblemDefinitionError(f"{what}: {node} is not supported")
+        if isinstance(node, sp.Function) and type(node) not in _ALLOWED_FUNCTIONS:
+            raise ProblemDefinitionError(
+                f"{what}: the function {type(node).__name__} (in {node}) is not supported; supported are "
+                f"{_names(f.__name__ for f in _ALLOWED_FUNCTIONS)}"
+            )
+        if isinstance(node, (sp.Derivative, sp.Integral, sp.Sum, sp.Product, sp.Subs, sp.MatrixBase,
+                             sp.Order, sp.Indexed, sp.IndexedBase)):
+            raise ProblemDefinitionError(f"{what}: {type(node).__name__} ({node}) is not supported")
+
+
+class _Spec:
+    """The canonical form of one symbolic part: expressions in ``_x``, ``_p`` (``_q``), ``_t``; its key.
+
+    ``kind`` is ``"behavior"``, ``"running"``, ``"terminal"`` or ``"switch"``;
+    ``exprs`` the canonical expressions (the vector field, or one cost); the
+    derivatives are computed on first use (:meth:`derivatives`).
+    """
+
+    __slots__ = ("kind", "n", "p", "exprs", "width", "timed", "key", "_derivs")
+
+    def __init__(self, kind: str, state, params, exprs, what: str, prev_params=()):
+        state = _symbols(state, f"{what}: state")
+        params = _symbols(params, f"{what}: params")
+        prev = _symbols(prev_params, f"{what}: prev_params")
+        both = (set(state) & set(params)) | (set(state) & set(prev)) | (set(params) & set(prev))
+        if both:
+            raise ProblemDefinitionError(f"{what}: {_names(both)} cannot be both state and parameter symbols")
+        X = _canonical("x", len(state))
+        P = _canonical("p", len(params))
+        Q = _canonical("q", len(prev))
+        mapping = {**dict(zip(state, X)), **dict(zip(params, P)), **dict(zip(prev, Q)), t: _T}
+        allowed = set(X) | set(P) | set(Q) | {_T}
+        canon = []
+        for e in exprs:
+            e = _sympify(e, what)
+            if isinstance(e, sp.logic.boolalg.Boolean) and not isinstance(e, sp.Expr):
+                raise ProblemDefinitionError(f"{what}: {e} is a condition, not a number")
+            ce = e.xreplace(mapping)
+            stray = ce.free_symbols - allowed
+            if stray:
+                hint = ("; the time is sqpbmpc.symbolic.t" if any(str(s) == "t" for s in stray) else "")
+                raise ProblemDefinitionError(
+                    f"{what}: the symbol(s) {_names(stray)} are neither state ({_names(state) or 'none'}), "
+                    f"parameters ({_names(tuple(params) + tuple(prev)) or 'none'}), t nor the row of an "
+                    f"env_sum{hint}"
+                )
+            _check_supported(e, what)
+            canon.append(ce)
+        sums = [s for e in canon for s in e.atoms(EnvSum)]
+        if sums and kind not in ("running", "terminal"):
+            raise ProblemDefinitionError(f"{what}: environment data (env_sum) can only enter running and terminal costs")
+        widths = {s.width for s in sums}
+        if len(widths) > 1:
+            raise ProblemDefinitionError(f"{what}: env_sum rows of different widths {sorted(widths)}; the "
+                                         "environment is one array")
+        timed = any(e.has(_T) for e in canon)
+        if timed:
+            raise ProblemDefinitionError(f"{what}: the time t is not supported yet")
+        self.kind = kind
+        self.n = len(state)
+        self.p = len(params)
+        self.exprs = tuple(canon)
+        self.width = widths.pop() if widths else 0
+        self.timed = timed
+        self.key = _digest(kind, self.n, self.p, len(prev), *(sp.srepr(e) for e in canon))
+        self._derivs = None
+
+    def derivatives(self) -> dict[str, sp.Matrix]:
+        """The expressions and their derivatives as matrices, by name (computed once)."""
+        if self._derivs is None:
+            X, P, Q = _canonical("x", self.n), _canonical("p", self.p), _canonical("q", self.p)
+            e = sp.Matrix(self.exprs)
+            d = {"value": e}
+            if self.kind == "behavior":
+                d["dx"] = _diff(e, X)
+                d["dp"] = _diff(e, P)
+            elif self.kind == "running":
+                d["dx"] = _diff(e, X)
+                d["dp"] = _diff(e, P)
+            elif self.kind == "terminal":
+                d["dx"] = _diff(e, X)
+            else:
+                d["dp"] = _diff(e, P)
+                d["dq"] = _diff(e, Q)
+            self._derivs = d
+        return self._derivs
+
+
+def _drop_delta(expr: sp.Expr) -> sp.Expr:
+    return expr.replace(lambda a: isinstance(a, sp.DiracDelta), lambda a: sp.S.Zero)
+
+
+def _diff(e: sp.Matrix, syms) -> sp.Matrix:
+    """The Jacobian of a column ``e`` with respect to ``syms``, derivatives of steps (DiracDelta) dropped."""
+    J = sp.Matrix(e.shape[0], len(syms), lambda i, j: _drop_delta(sp.diff(e[i], syms[j])))
+    for entry in J:
+        if entry.has(sp.Derivative, sp.Subs):
+            raise ProblemDefinitionError(f"could not differentiate to a closed form: {entry}")
+    return J
+
+
+def _digest(*parts) -> str:
+    h = hashlib.sha256()
+    for part in (_CODEGEN_VERSION,) + parts:
+        h.update(str(part).encode())
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+# --------------------------------------------------------------------------- printing
+class _Printer(NumPyPrinter):
+    """NumPy printing for the generated functions; ``scalar`` for numba (conditional expressions, no arrays)."""
+
+    def __init__(self, scalar: bool):
+        super().__init__({"fully_qualified_modules": True, "strict": True})
+        self.scalar = scalar
+
+    def _print_Float(self, expr):
+        return repr(float(expr))
+
+    def _print_Pow(self, expr, rational=False):
+        base, ex = expr.args
+        if ex.is_Integer and ex < 0:
+            return f"(1.0/({self._print(base ** (-ex))}))"
+        return super()._print_Pow(expr, rational=rational)
+
+    def _print_Min(self, expr):
+        return self._fold("minimum", "min", expr.args)
+
+    def _print_Max(self, expr):
+        return self._fold("maximum", "max", expr.args)
+
+    def _fold(self, ufunc, builtin, args):
+        out = self._print(args[0])
+        for a in args[1:]:
+            out = f"{builtin}({out}, {self._print(a)})" if self.scalar else f"numpy.{ufunc}({out}, {self._print(a)})"
+        return out
+
+    def _print_Abs(self, expr):
+        return f"abs({self._print(expr.args[0])})" if self.scalar else f"numpy.abs({self._print(expr.args[0])})"
+
+    def _print_Heaviside(self, expr):
+        a = self._print(expr.args[0])
+        h0 = self._print(expr.args[1]) if len(expr.args) > 1 else "0.5"
+        if self.scalar:
+            return f"(1.0 if {a} > 0 else ({h0} if {a} == 0 else 0.0))"
+        return f"numpy.heaviside({a}, {h0})"
+
+    def _print_Piecewise(self, expr):
+        out = "numpy.nan"
+        for e, c in reversed(expr.args):
+            if c == sp.true:
+                out = self._print(e)
+            elif self.scalar:
+                out = f"(({self._print(e)}) if ({self._print(c)}) else ({out}))"
+            else:
+                out = f"numpy.where({self._print(c)}, {self._print(e)}, {out})"
+        return out
+
+    def _print_Relational(self, expr):
+        ops = {"==": "==", "!=": "!=", "<": "<", "<=": "<=", ">": ">", ">=": ">="}
+        return f"({self._print(expr.lhs)} {ops[expr.rel_op]} {self._print(expr.rhs)})"
+
+    def _print_And(self, expr):
+        if self.scalar:
+            return "(" + " and ".join(self._print(a) for a in expr.args) + ")"
+        return "numpy.logical_and.reduce((" + ", ".join(self._print(a) for a in expr.args) + "))"
+
+    def _print_Or(self, expr):
+        if self.scalar:
+            return "(" + " or ".join(self._print(a) for a in expr.args) + ")"
+        return "numpy.logical_or.reduce((" + ", ".join(self._print(a) for a in expr.args) + "))"
+
+    def _print_Not(self, expr):
+        a = self._print(expr.args[0])
+        return f"(not {a})" if self.scalar else f"numpy.logical_not({a})"
+
+    def _print_BooleanTrue(self, expr):
+        return "True"
+
+    def _print_BooleanFalse(self, expr):
+        return "False"
+
+    def _print_EnvSum(self, expr):  # replaced by accumulators before printing
+        raise ProblemDefinitionError("internal error: an env_sum reached the printer")
+
+
+_SCALAR = _Printer(scalar=True)
+_ARRAY = _Printer(scalar=False)
+
+
+def _body(outputs, ret, scalar: bool, env: str = "env") -> list[str]:
+    """The lines of a generated function body (indented by 4).
+
+    ``outputs`` are ``(target, expr)`` pairs written as ``target = expr`` where
+    ``expr`` is not identically zero; ``ret`` an expression returned as a float
+    (or ``None``). All expressions are CSE'd together; the env sums become
+    accumulators, computed first in one loop over the rows (``scalar``) or
+    vectorized over them.
+    """
+    pr = _SCALAR if scalar else _ARRAY
+    exprs = [e for _, e in outputs] + ([ret] if ret is not None else [])
+    sums = sorted({s for e in exprs for s in e.atoms(EnvSum)}, key=sp.default_sort_key)
+    acc = {s: sp.Symbol(f"_a{k}", real=True) for k, s in enumerate(sums)}
+    exprs = [e.xreplace(acc) for e in exprs]
+    used = set().union(*(e.free_symbols for e in exprs), *(s.free_symbols for s in sums))
+    lines = []
+    for sym in sorted(used - set(acc.values()), key=lambda s: s.name):
+        name = sym.name
+        if name == "_t":
+            lines.append("_t = t")
+        else:
+            arr = {"_x": "x", "_p": "th", "_q": "thp"}[name[:2]]
+            lines.append(f"{name} = {arr}[{int(name[2:])}]")
+    if sums:
+        width = sums[0].width
+        rep, red = sp.cse([s.inner for s in sums], symbols=sp.numbered_symbols("_r"))
+        if scalar:
+            lines += [f"{a} = 0.0" for a in acc.values()]
+            lines.append(f"for _k in range({env}.shape[0]):")
+            ind = "    "
+            lines += [f"{ind}_o{j} = {env}[_k, {j}]" for j in range(width)]
+            lines += [f"{ind}{s} = {pr.doprint(e)}" for s, e in rep]
+            lines += [f"{ind}{a} += {pr.doprint(e)}" for a, e in zip(acc.values(), red)]
+        else:
+            lines += [f"_o{j} = {env}[:, {j}]" for j in range(width)]
+            lines += [f"{s} = {pr.doprint(e)}" for s, e in rep]
+            lines += [f"{a} = numpy.sum(numpy.broadcast_to({pr.doprint(e)}, {env}.shape[:1]))"
+                      for a, e in zip(acc.values(), red)]
+    rep, red = sp.cse(exprs, symbols=sp.numbered_symbols("_s"))
+    lines += [f"{s} = {pr.doprint(e)}" for s, e in rep]
+    for (target, _), e in zip(outputs, red):
+        if e != 0:
+            lines.append(f"{target} = {pr.doprint(e)}")
+    if ret is not None:
+        lines.append(f"return float({pr.doprint(red[-1])})")
+    return ["    " + line for line in lines]
+
+
+def _entries(name: str, M: sp.Matrix, vector: bool):
+    """``(target, expr)`` pairs of a matrix written into the array ``name``."""
+    if vector:
+        return [(f"{name}[{i}]", e) for i, e in enumerate(M)]
+    return [(f"{name}[{i}, {j}]", M[i, j]) for i in range(M.shape[0]) for j in range(M.shape[1])]
+
+
+def _plain_function(fname: str, args: str, prologue: list[str], shape, outputs, ret=None) -> list[str]:
+    """A plain NumPy function returning a new array of ``shape`` (or the float ``ret``)."""
+    lines = [f"def {fname}({args}):"] + ["    " + p for p in prologue]
+    if shape is not None:
+        lines.append(f"    out = numpy.zeros({shape!r})")
+        lines += _body(outputs, None, scalar=False)
+        lines.append("    return out")
+    else:
+        lines += _body([], ret, scalar=False)
+    return lines + [""]
+
+
+def _plain_source(spec: _Spec) -> str:
+    """The module text of a part's plain NumPy functions (see :func:`_plain_module`)."""
+    d = spec.derivatives()
+    n, p = spec.n, spec.p
+    head = [f"# sqpbmpc symbolic {spec.kind}, plain functions", "import numpy",
+            "from sqpbmpc.symbolic import _vec, _rows", ""]
+    xs = [f"x = _vec(x, {n}, 'x')"]
+    ths = [f"th = _vec(th, {p}, 'theta')"]
+    envs = [f"env = _rows(env, {spec.width})"] if spec.width else []
+    L = []
+    if spec.kind == "behavior":
+        L += _plain_function("value", "x, th", xs + ths, (n,), _entries("out", d["value"], True))
+        L += _plain_function("dx", "x, th", xs + ths, (n, n), _entries("out", d["dx"], False))
+        L += _plain_function("dp", "x, th", xs + ths, (n, p), _entries("out", d["dp"], False))
+    elif spec.kind == "running":
+        L += _plain_function("value", "x, th, env", xs + ths + envs, None, [], d["value"][0])
+        L += _plain_function("dx", "x, th, env", xs + ths + envs, (n,), _entries("out", d["dx"], True))
+        L += _plain_function("dp", "x, th, env", xs + ths + envs, (p,), _entries("out", d["dp"], True))
+    elif spec.kind == "terminal":
+        L += _plain_function("value", "x, env", xs + envs, None, [], d["value"][0])
+        L += _plain_function("dx", "x, env", xs + envs, (n,), _entries("out", d["dx"], True))
+    else:
+        thp = [f"thp = _vec(thp, {p}, 'theta_prev')"]
+        L += _plain_function("value", "th, thp", ths + thp, None, [], d["value"][0])
+        L += _plain_function("dp", "th, thp", ths + thp, (p,), _entries("out", d["dp"], True))
+        L += _plain_function("dq", "th, thp", ths + thp, (p,), _entries("out", d["dq"], True))
+    return "\n".join(head + L)
+
+
+def _vec(a, size: int, what: str) -> np.ndarray:
+    """``a`` as a float vector of length ``size`` (used by the generated plain functions)."""
+    out = np.asarray(a, dtype=float)
+    if out.shape != (size,):
+        raise InvalidArgumentError(f"{what} has shape {out.shape}; the symbolic model expects ({size},)")
+    return out
+
+
+def _rows(env, width: int) -> np.ndarray:
+    """The environment as an ``(m, width)`` float array (``None`` is no rows)."""
+    if env is None:
+        return np.zeros((0, width))
+    try:
+        out = np.asarray(env, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidArgumentError(f"env must be an (m, {width}) array of numbers") from exc
+    if out.size == 0:
+        return np.zeros((0, width))
+    if out.ndim != 2 or out.shape[1] != width:
+        raise InvalidArgumentError(f"env has shape {out.shape}; the symbolic cost sums over rows of width {width}")
+    return out
+
+
+# --------------------------------------------------------------------------- loading
+_MODULES: dict[str, types.ModuleType] = {}
+
+
+def _load(key: str, kind: str, make_source) -> types.ModuleType:
+    """The generated module of ``key``, made from ``make_source()`` once per process."""
+    mod = _MODULES.get(key)
+    if mod is None:
+        source = make_source()
+        name = f"sqpbmpc_generated_{kind}_{key[:20]}"
+        mod = types.ModuleType(name)
+        mod.__file__ = f"<{name}>"
+        exec(compile(source, mod.__file__, "exec"), mod.__dict__)
+        _MODULES[key] = mod
+    return mod
+
+
+class _Plain:
+    """A part's plain functions, generated on first use."""
+
+    __slots__ = ("spec", "_mod")
+
+    def __init__(self, spec: _Spec):
+        self.spec = spec
+        self._mod = None
+
+    def __getattr__(self, item):
+        if item.startswith("_"):
+            raise AttributeError(item)
+        mod = self._mod
+        if mod is None:
+            mod = self._mod = _load(self.spec.key, self.spec.kind, lambda: _plain_source(self.spec))
+        return getattr(mod, item)
+
+
+# --------------------------------------------------------------------------- the objects
+class SymbolicBehavior(Behavior):
+    r"""A :class:`~sqpbmpc.Behavior` defined by SymPy expressions (see :func:`behavior`).
+
+    Its dynamics and both Jacobians are generated NumPy functions of the
+    expressions and their exact derivatives; all derivatives count as supplied.
+    """
+
+    __slots__ = ("_spec", "_plain", "_state", "_params", "_exprs")
+
+    def __init__(self, state, params, dynamics, name: str | None = None):
+        try:
+            exprs = list(dynamics)
+        except TypeError as exc:
+            raise ProblemDefinitionError("dynamics must be a sequence of expressions, one per state") from exc
+        label = f"behavior {name!r}" if name else "behavior"
+        spec = _Spec("behavior", state, params, exprs, label)
+        if len(exprs) != spec.n:
+            raise ProblemDefinitionError(f"{label}: {len(exprs)} dynamics expressions for {spec.n} states")
+        self._spec = spec
+        self._plain = _Plain(spec)
+        self._state = _symbols(state, "state")
+        self._params = _symbols(params, "params")
+        self._exprs = tuple(sp.sympify(e) for e in exprs)
+        super().__init__(self._f, spec.p, jac_x=self._fx, jac_params=self._fp, name=name or "symbolic behavior")
+
+    def _f(self, x, theta):
+        return self._plain.value(x, theta)
+
+    def _fx(self, x, theta):
+        return self._plain.dx(x, theta)
+
+    def _fp(self, x, theta):
+        return self._plain.dp(x, theta)
+
+    @property
+    def n_state(self) -> int:
+        """The state dimension :math:`n`."""
+        return self._spec.n
+
+    @property
+    def state(self) -> tuple:
+        """The state symbols, in order."""
+        return self._state
+
+    @property
+    def params(self) -> tuple:
+        """The parameter symbols, in order."""
+        return self._params
+
+    @property
+    def expressions(self) -> tuple:
+        """The dynamics as given."""
+        return self._exprs
+
+    def __repr__(self) -> str:
+        return f"SymbolicBehavior(name={self.name!r}, n_state={self._spec.n}, n_params={self._spec.p})"
+
+
+class SymbolicRunningCost(RunningCost):
+    r"""A :class:`~sqpbmpc.RunningCost` :math:`L(x, \theta, O)` defined by a SymPy expression (see :func:`running_cost`)."""
+
+    __slots__ = ("_spec", "_plain", "_expr")
+
+    def __init__(self, state, params, expr):
+        spec = _Spec("running", state, params, [expr], "running cost")
+        self._spec = spec
+        self._plain = _Plain(spec)
+        self._expr = sp.sympify(expr)
+        super().__init__(self._L, self._Lx, self._Lp)
+
+    def _L(self, x, theta, env=None):
+        return self._plain.value(x, theta, env)
+
+    def _Lx(self, x, theta, env=None):
+        return self._plain.dx(x, theta, env)
+
+    def _Lp(self, x, theta, env=None):
+        return self._plain.dp(x, theta, env)
+
+    @property
+    def expression(self) -> sp.Expr:
+        """The cost as given."""
+        return self._expr
+
+    @property
+    def env_width(self) -> int:
+        """The width ``d`` of the environment rows it sums over (0: it does not read the environment)."""
+        return self._spec.width
+
+    def __repr__(self) -> str:
+        return f"SymbolicRunningCost({self._expr})"
+
+
+class SymbolicTerminalCost(TerminalCost):
+    r"""A :class:`~sqpbmpc.TerminalCost` :math:`\Psi(x, O)` defined by a SymPy expression (see :func:`terminal_cost`)."""
+
+    __slots__ = ("_spec", "_plain", "_expr")
+
+    def __init__(self, state, expr):
+        spec = _Spec("terminal", state, (), [expr], "terminal cost")
+        self._spec = spec
+        self._plain = _Plain(spec)
+        self._expr = sp.sympify(expr)
+        super().__init__(self._psi, self._psix)
+
+    def _psi(self, x, env=None):
+        return self._plain.value(x, env)
+
+    def _psix(self, x, env=None):
+        return self._plain.dx(x, env)
+
+    @property
+    def expression(self) -> sp.Expr:
+        """The cost as given."""
+        return self._expr
+
+    def __repr__(self) -> str:
+        return f"SymbolicTerminalCost({self._expr})"
+
+
+class SymbolicSwitchCost(SwitchCost):
+    r"""A :class:`~sqpbmpc.SwitchCost` :math:`\Phi(\theta_i, \theta_{i-1})` defined by a SymPy expression (see :func:`switch_cost`)."""
+
+    __slots__ = ("_spec", "_plain", "_expr")
+
+    def __init__(self, params, prev_params, expr):
+        params = _symbols(params, "switch cost: params")
+        prev_params = _symbols(prev_params, "switch cost: prev_params")
+        if len(params) != len(prev_params):
+            raise ProblemDefinitionError(
+                f"switch cost: {len(params)} parameter symbols but {len(prev_params)} previous ones"
+            )
+        spec = _Spec("switch", (), params, [expr], "switch cost", prev_params=prev_params)
+        self._spec = spec
+        self._plain = _Plain(spec)
+        self._expr = sp.sympify(expr)
+        super().__init__(self._phi, self._phi_grad)
+
+    def _phi(self, theta, theta_prev):
+        return self._plain.value(theta, theta_prev)
+
+    def _phi_grad(self, theta, theta_prev):
+        return self._plain.dp(theta, theta_prev), self._plain.dq(theta, theta_prev)
+
+    def __repr__(self) -> str:
+        return f"SymbolicSwitchCost({self._expr})"
+
+
+def behavior(state, params, dynamics, name: str | None = None) -> SymbolicBehavior:
+    r"""A behavior :math:`\dot x = f(x, \theta)` from SymPy expressions.
+
+    Parameters
+    ----------
+    state : sequence of SymPy symbols
+        The state :math:`x`, in the order of the state vector.
+    params : sequence of SymPy symbols
+        The behavior's parameters :math:`\theta`, in order (may be empty).
+    dynamics : sequence of SymPy expressions
+        :math:`f_1, \dots, f_n`, one per state, in the state and parameter symbols.
+    name : str, optional
+        A label for reports.
+
+    Returns
+    -------
+    SymbolicBehavior
+        A :class:`~sqpbmpc.Behavior` with exact Jacobians.
+
+    Raises
+    ------
+    ProblemDefinitionError
+        If an expression holds another free symbol, an unsupported function
+        (see the module docs) or environment data, or the counts disagree.
+    """
+    return SymbolicBehavior(state, params, dynamics, name=name)
+
+
+def running_cost(state, params, expr) -> SymbolicRunningCost:
+    r"""A running cost :math:`L(x, \theta, O)` from a SymPy expression.
+
+    Parameters
+    ----------
+    state : sequence of SymPy symbols
+        The state, as for :func:`behavior`.
+    params : sequence of SymPy symbols
+        The parameters of the behavior it goes with (their number must match).
+    expr : SymPy expression
+        :math:`L`, which may hold :func:`env_sum` terms over the environment's rows.
+
+    Returns
+    -------
+    SymbolicRunningCost
+        A :class:`~sqpbmpc.RunningCost` with exact gradients.
+    """
+    return SymbolicRunningCost(state, params, expr)
+
+
+def terminal_cost(state, expr) -> SymbolicTerminalCost:
+    r"""A terminal cost :math:`\Psi(x, O)` from a SymPy expression (which may hold :func:`env_sum` terms)."""
+    return SymbolicTerminalCost(state, expr)
+
+
+def switch_cost(params, prev_params, expr) -> SymbolicSwitchCost:
+    r"""A switch cost :math:`\Phi(\theta_i, \theta_{i-1})` from a SymPy expression.
+
+    ``params`` name :math:`\theta_i` and ``prev_params`` :math:`\theta_{i-1}`
+    (the same number of them); e.g. ``switch_cost([v, w], [v0, w0], (v - v0)**2)``.
+    """
+    return SymbolicSwitchCost(params, prev_params, expr)
+
+
+# --------------------------------------------------------------------------- compiled model
+def _kernel_source(pairs, cases, key: str) -> str:
+    """The module text of a compiled model: one rhs/jac pair per distinct (behavior, cost), and the dispatchers."""
+    lines = [f"# sqpbmpc symbolic compiled model {key}", "import numba", "import numpy", "",
+             "_jit = numba.njit(cache=False, nogil=True, error_model='numpy')", f"_CASE = {tuple(cases)!r}", ""]
+    for c, (b, r) in enumerate(pairs):
+        db, dr = b.derivatives(), r.derivatives()
+        lines += ["@_jit", f"def _rhs_{c}(x, th, env, f):"]
+        lines += _body(_entries("f", db["value"], True), dr["value"][0], scalar=True)
+        lines += ["", "@_jit", f"def _jac_{c}(x, th, env, fx, fp, lx, lp):"]
+        outs = (_entries("fx", db["dx"], False) + _entries("fp", db["dp"], False)
+                + _entries("lx", dr["dx"], True) + _entries("lp", dr["dp"], True))
+        lines += _body(outs, None, scalar=True) + ["    return", ""]
+    for fname, args in (("rhs", "x, th, env, f"), ("jac", "x, th, env, fx, fp, lx, lp")):
+        lines += ["@_jit", f"def {fname}(i, {args}):"]
+        if len(pairs) == 1:
+            lines.append(f"    return _{fname}_0({args})")
+        else:
+            lines.append("    c = _CASE[i]")
+            for c in range(len(pairs) - 1):
+                lines += [f"    if c == {c}:", f"        return _{fname}_{c}({args})"]
+            lines.append(f"    return _{fname}_{len(pairs) - 1}({args})")
+        lines.append("")
+    return "\n".join(lines)
+
+
+_COMPILED: dict[str, CompiledModel] = {}
+
+
+def compiled_model(behaviors: Sequence[SymbolicBehavior], running_costs, name: str | None = None) -> CompiledModel:
+    r"""The compiled in-place model (:mod:`sqpbmpc.compiled`) of a string of symbolic behaviors and costs.
+
+    The generated ``rhs(i, x, theta_i, env, f) -> L_i`` and
+    ``jac(i, x, theta_i, env, fx, fp, lx, lp)`` dispatch on the interval index
+    ``i`` to the functions of interval ``i``'s behavior and running cost (one
+    pair of functions per distinct pair, CSE'd together).
+
+    Parameters
+    ----------
+    behaviors : sequence of SymbolicBehavior
+        One per interval, as given to :class:`~sqpbmpc.SwitchedProblem`.
+    running_costs : SymbolicRunningCost, or a sequence of one per interval
+        The running cost of every interval.
+    name : str, optional
+        The model's label (default: the behaviors' names).
+
+    Returns
+    -------
+    CompiledModel
+        In place, with ``empty_env`` an ``(0, d)`` array for costs that sum
+        over environment rows of width ``d`` (``(0, 2)`` when none does). One
+        model per distinct string is built per process.
+
+    Raises
+    ------
+    ProblemDefinitionError
+        If a part is not symbolic, the state dimensions differ, a cost has
+        another number of parameters than its interval's behavior, or the costs
+        sum over rows of different widths.
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> x, v = sp.symbols("x v")
+    >>> go = behavior([x], [v], [v], name="go")
+    >>> model = compiled_model([go, go], running_cost([x], [v], x ** 2 + v ** 2))
+    >>> model.rhs_values(1, [2.0], [3.0], model.empty_env)
+    (array([3.]), 13.0)
+    """
+    behaviors = tuple(behaviors)
+    if isinstance(running_costs, RunningCost):
+        running_costs = (running_costs,) * len(behaviors)
+    running_costs = tuple(running_costs)
+    if not behaviors or len(running_costs) != len(behaviors):
+        raise ProblemDefinitionError(
+            f"compiled_model needs one running cost per behavior, got {len(running_costs)} for {len(behaviors)}"
+        )
+    for i, (b, c) in enumerate(zip(behaviors, running_costs)):
+        if not isinstance(b, SymbolicBehavior):
+            raise ProblemDefinitionError(f"behaviors[{i}] is a {type(b).__name__}, not a SymbolicBehavior")
+        if not isinstance(c, SymbolicRunningCost):
+            raise ProblemDefinitionError(f"running_costs[{i}] is a {type(c).__name__}, not a SymbolicRunningCost")
+        if b._spec.n != behaviors[0]._spec.n or c._spec.n != b._spec.n:
+            raise ProblemDefinitionError(
+                f"interval {i}: state dimensions differ (behavior {b._spec.n}, cost {c._spec.n}, "
+                f"interval 0 {behaviors[0]._spec.n})"
+            )
+        if c._spec.p != b._spec.p:
+            raise ProblemDefinitionError(
+                f"interval {i}: the running cost has {c._spec.p} parameters, the behavior {b.name!r} {b._spec.p}"
+            )
+    widths = {c._spec.width for c in running_costs} - {0}
+    if len(widths) > 1:
+        raise ProblemDefinitionError(f"the running costs sum over environment rows of widths {sorted(widths)}")
+    width = widths.pop() if widths else 0
+    pairs, cases = [], []
+    index: dict[tuple[str, str], int] = {}
+    for b, c in zip(behaviors, running_costs):
+        k = (b._spec.key, c._spec.key)
+        if k not in index:
+            index[k] = len(pairs)
+            pairs.append((b._spec, c._spec))
+        cases.append(index[k])
+    key = _digest("model", *(k for pair in index for k in pair), *cases, width)
+    model = _COMPILED.get(key)
+    if model is None:
+        mod = _load(key, "model", lambda: _kernel_source(pairs, cases, key))
+        label = name or " / ".join(dict.fromkeys(b.name for b in behaviors))
+        model = CompiledModel(mod.rhs, mod.jac, empty_env=np.zeros((0, width or 2)), name=label, in_place=True)
+        _COMPILED[key] = model
+    return model
+
+
+def model_for(behaviors, running_costs, name: str | None = None) -> CompiledModel | None:
+    """:func:`compiled_model` of a problem's parts if they are all symbolic and numba is installed, else ``None``.
+
+    ``running_costs`` is one cost or one per interval, as
+    :class:`~sqpbmpc.SwitchedProblem` takes them.
+    """
+    from .jit import numba_available
+
+    behaviors = tuple(behaviors)
+    costs = (running_costs,) * len(behaviors) if isinstance(running_costs, RunningCost) else tuple(running_costs)
+    if not numba_available() or not all(isinstance(b, SymbolicBehavior) for b in behaviors):
+        return None
+    if not all(isinstance(c, SymbolicRunningCost) for c in costs):
+        return None
+    return compiled_model(behaviors, costs, name=name)
