@@ -59,6 +59,24 @@ as in the navigation problem's obstacle cost
 the derivatives of :math:`g`; the compiled kernels run one loop over the rows
 for all the sums of a function, the plain functions vectorize over them.
 
+The disk cache
+--------------
+Deriving, generating and above all compiling takes seconds (numba compiles a
+model's simulation and adjoint kernels with its functions inlined); a second
+process does not pay it again. Every generated module (the plain functions of
+each part, the kernels of each compiled model) is written to
+:func:`cache_dir` (``$SQPBMPC_CACHE_DIR`` when set, else the user cache folder)
+under a name derived from a SHA-256 key of the canonical expressions
+(:func:`sympy.srepr`, with the symbols' order), the versions of sqpbmpc, SymPy,
+numba, NumPy and Python, and the sources of the kernels it inlines; it is
+executed from there, so that numba's own ``cache=True`` keeps the machine code
+next to it. Entries are written through a temporary file and
+:func:`os.replace`, so concurrent processes never see half an entry; each
+stores its key and the checksum of its text, and an entry that does not match
+(stale or corrupt), or whose numba files cannot be read back, is rebuilt, never
+trusted. Without a writable cache folder the modules are made in memory.
+:func:`cache_info` says what this process built, loaded or rebuilt.
+
 What is supported
 -----------------
 Arithmetic and powers, ``exp``, ``log``, the trigonometric, inverse
@@ -74,9 +92,14 @@ that names it, raised when the object is made.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import os
+import pickle
 import sys
+import tempfile
 import types
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -102,6 +125,8 @@ __all__ = [
     "SymbolicSwitchCost",
     "compiled_model",
     "model_for",
+    "cache_dir",
+    "cache_info",
 ]
 
 #: The absolute time :math:`t` (a real SymPy symbol).
@@ -563,20 +588,170 @@ def _rows(env, width: int) -> np.ndarray:
     return out
 
 
-# --------------------------------------------------------------------------- loading
+# --------------------------------------------------------------------------- the disk cache
 _MODULES: dict[str, types.ModuleType] = {}
+_STATUS = {"built": 0, "loaded": 0, "rebuilt": 0, "memory": 0}
+
+
+def cache_dir() -> Path:
+    """The folder of the on-disk cache: ``$SQPBMPC_CACHE_DIR`` when set, else the user cache folder.
+
+    The user cache folder follows the platform's rules (as ``platformdirs.user_cache_dir("sqpbmpc")``):
+    ``$XDG_CACHE_HOME/sqpbmpc`` or ``~/.cache/sqpbmpc`` on Linux and other POSIX systems,
+    ``~/Library/Caches/sqpbmpc`` on macOS, ``%LOCALAPPDATA%\\sqpbmpc\\Cache`` on Windows.
+    Generated modules are kept in its ``symbolic`` subfolder, numba's machine code next to them.
+    """
+    env = os.environ.get("SQPBMPC_CACHE_DIR")
+    if env:
+        return Path(env).expanduser()
+    home = Path.home()
+    if sys.platform == "win32":
+        base = os.environ.get("LOCALAPPDATA")
+        return (Path(base) if base else home / "AppData" / "Local") / "sqpbmpc" / "Cache"
+    if sys.platform == "darwin":
+        return home / "Library" / "Caches" / "sqpbmpc"
+    xdg = os.environ.get("XDG_CACHE_HOME", "")
+    return (Path(xdg) if os.path.isabs(xdg) else home / ".cache") / "sqpbmpc"
+
+
+def cache_info() -> dict[str, int]:
+    """How this process got its generated modules so far: counts of ``built``, ``loaded``, ``rebuilt``, ``memory``.
+
+    ``built``: generated and written to the cache; ``loaded``: read from it
+    (its key and checksum verified); ``rebuilt``: an entry was there but stale
+    or corrupt, and was generated anew; ``memory``: generated without a
+    writable cache folder (nothing kept).
+    """
+    return dict(_STATUS)
+
+
+def _environment_key() -> str:
+    """What generated code depends on besides the expressions: versions, and the kernels' sources.
+
+    numba's cache does not notice a change in a function that a cached one
+    inlines (the simulation and adjoint kernels), so their source files are
+    part of the key.
+    """
+    global _ENV_KEY
+    if _ENV_KEY is None:
+        import numba
+
+        from . import __version__
+
+        here = Path(__file__).resolve().parent
+        sources = [(here / f).read_bytes() for f in ("simulate.py", "adjoint.py", "compiled.py", "jit.py")]
+        _ENV_KEY = _digest(__version__, sp.__version__, numba.__version__, np.__version__, sys.version,
+                           *(hashlib.sha256(b).hexdigest() for b in sources))
+    return _ENV_KEY
+
+
+_ENV_KEY: str | None = None
+_HEADER = "# sqpbmpc generated module: do not edit (a changed file is rebuilt)"
+
+
+def _read_verified(path: Path, key: str) -> str | None:
+    """The body of a cache entry if its stored key is ``key`` and its checksum holds, else ``None``."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return None
+    head, sep, body = text.partition("\n# end of header\n")
+    lines = head.split("\n")
+    if not sep or len(lines) != 3 or lines[0] != _HEADER:
+        return None
+    if lines[1] != f"# key: {key}" or lines[2] != f"# sha256: {hashlib.sha256(body.encode()).hexdigest()}":
+        return None
+    return body
+
+
+def _write_atomic(path: Path, key: str, body: str) -> None:
+    """Write a cache entry through a temporary file and :func:`os.replace` (safe for concurrent writers)."""
+    text = f"{_HEADER}\n# key: {key}\n# sha256: {hashlib.sha256(body.encode()).hexdigest()}\n# end of header\n{body}"
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def _cache_folder() -> Path | None:
+    folder = cache_dir() / "symbolic"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    return folder if os.access(folder, os.W_OK) else None
+
+
+def _check_numba_files(folder: Path, name: str, trust: bool) -> None:
+    """Remove numba's cache files of module ``name`` unless they all read back (``trust``) as numba reads them.
+
+    numba raises on a truncated or garbled index or data file instead of
+    recompiling; such files (and all of a rebuilt module's) are removed, so
+    that numba compiles the functions anew and writes them again.
+    """
+    files = sorted(folder.glob(f"{name}.*.nb[ic]")) if folder.is_dir() else []
+    if trust:
+        try:
+            for f in files:
+                with open(f, "rb") as fh:
+                    if f.suffix == ".nbi":
+                        pickle.load(fh)
+                    pickle.loads(fh.read())
+            return
+        except Exception:  # any unreadable file: numba would fail on it
+            pass
+    for f in files:
+        with contextlib.suppress(OSError):
+            f.unlink()
 
 
 def _load(key: str, kind: str, make_source) -> types.ModuleType:
-    """The generated module of ``key``, made from ``make_source()`` once per process."""
+    """The generated module of ``key``: from this process's memo, the disk cache, or ``make_source(cache)``.
+
+    The module is the text ``make_source(cache=True)`` written to the cache
+    folder and executed from there (its functions' code then lives in a real
+    file, which numba's ``cache=True`` needs to keep their machine code next
+    to it). An entry whose stored key or checksum does not match is rebuilt.
+    Without a writable cache folder the module is made in memory, with numba's
+    cache off.
+    """
+    key = _digest(key, _environment_key())
     mod = _MODULES.get(key)
-    if mod is None:
-        source = make_source()
-        name = f"sqpbmpc_generated_{kind}_{key[:20]}"
-        mod = types.ModuleType(name)
-        mod.__file__ = f"<{name}>"
-        exec(compile(source, mod.__file__, "exec"), mod.__dict__)
-        _MODULES[key] = mod
+    if mod is not None:
+        return mod
+    name = f"sqpbmpc_generated_{kind}_{key[:32]}"
+    folder = _cache_folder()
+    if folder is None:
+        filename, body, status = f"<{name}>", make_source(cache=False), "memory"
+    else:
+        path = folder / f"{name}.py"
+        body = _read_verified(path, key)
+        status = "loaded"
+        if body is None:
+            status = "rebuilt" if path.exists() else "built"
+            body = make_source(cache=True)
+            try:
+                _write_atomic(path, key, body)
+            except OSError:
+                path, status, body = None, "memory", make_source(cache=False)
+        filename = f"<{name}>" if path is None else str(path)
+    mod = types.ModuleType(name)
+    mod.__file__ = filename
+    mod.__sqpbmpc_cache__ = status
+    sys.modules[name] = mod  # numba's cache finds a function's module by its name
+    # The body starts on the file's fifth line: keep the line numbers of tracebacks and of numba's cache.
+    exec(compile("\n" * 4 + body, filename, "exec"), mod.__dict__)
+    if folder is not None and status != "memory":  # after the module exists: numba's data files name it
+        _check_numba_files(folder / "__pycache__", name, trust=status == "loaded")
+    _MODULES[key] = mod
+    _STATUS[status] += 1
     return mod
 
 
@@ -594,7 +769,7 @@ class _Plain:
             raise AttributeError(item)
         mod = self._mod
         if mod is None:
-            mod = self._mod = _load(self.spec.key, self.spec.kind, lambda: _plain_source(self.spec))
+            mod = self._mod = _load(self.spec.key, self.spec.kind, lambda cache: _plain_source(self.spec))
         return getattr(mod, item)
 
 
@@ -810,10 +985,20 @@ def switch_cost(params, prev_params, expr) -> SymbolicSwitchCost:
 
 
 # --------------------------------------------------------------------------- compiled model
-def _kernel_source(pairs, cases, key: str) -> str:
-    """The module text of a compiled model: one rhs/jac pair per distinct (behavior, cost), and the dispatchers."""
-    lines = [f"# sqpbmpc symbolic compiled model {key}", "import numba", "import numpy", "",
-             "_jit = numba.njit(cache=False, nogil=True, error_model='numpy')", f"_CASE = {tuple(cases)!r}", ""]
+def _kernel_source(pairs, cases, cache: bool) -> str:
+    """The module text of a compiled model.
+
+    One rhs/jac pair per distinct (behavior, cost), the dispatchers ``rhs`` and
+    ``jac`` on the interval index, and the model's entry points ``forward`` and
+    ``adjoint``: the kernels of :mod:`sqpbmpc.simulate` and
+    :mod:`sqpbmpc.adjoint` with ``rhs``/``jac`` inlined, as
+    :meth:`CompiledModel._entry_points <sqpbmpc.CompiledModel>` makes them,
+    but in this file, so that numba's cache keeps them too.
+    """
+    lines = ["# sqpbmpc symbolic compiled model", "import numba", "import numpy",
+             "from sqpbmpc.compiled import _kernels", "",
+             f"_jit = numba.njit(cache={cache}, nogil=True, error_model='numpy')", f"_CASE = {tuple(cases)!r}",
+             "_fwd, _adj = _kernels()", ""]
     for c, (b, r) in enumerate(pairs):
         db, dr = b.derivatives(), r.derivatives()
         lines += ["@_jit", f"def _rhs_{c}(x, th, env, f):"]
@@ -832,7 +1017,23 @@ def _kernel_source(pairs, cases, key: str) -> str:
                 lines += [f"    if c == {c}:", f"        return _{fname}_{c}({args})"]
             lines.append(f"    return _{fname}_{len(pairs) - 1}({args})")
         lines.append("")
+    lines += ["@_jit", "def forward(x0, dur, K, th, off, env):", "    return _fwd(x0, dur, K, th, off, env, rhs)", "",
+              "@_jit", "def adjoint(stages, kf, kl, dur, K, th, off, env, lam_end, cost_weight, node_src):",
+              "    return _adj(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight, node_src)", ""]
     return "\n".join(lines)
+
+
+class _SymbolicModel(CompiledModel):
+    """A generated :class:`~sqpbmpc.CompiledModel` whose entry points come from its module (cached by numba)."""
+
+    __slots__ = ("_module",)
+
+    def __init__(self, module, empty_env, name):
+        super().__init__(module.rhs, module.jac, empty_env=empty_env, name=name, in_place=True)
+        self._module = module
+
+    def _entry_points(self):
+        return self._module.forward, self._module.adjoint
 
 
 _COMPILED: dict[str, CompiledModel] = {}
@@ -915,9 +1116,9 @@ def compiled_model(behaviors: Sequence[SymbolicBehavior], running_costs, name: s
     key = _digest("model", *(k for pair in index for k in pair), *cases, width)
     model = _COMPILED.get(key)
     if model is None:
-        mod = _load(key, "model", lambda: _kernel_source(pairs, cases, key))
+        mod = _load(key, "model", lambda cache: _kernel_source(pairs, cases, cache))
         label = name or " / ".join(dict.fromkeys(b.name for b in behaviors))
-        model = CompiledModel(mod.rhs, mod.jac, empty_env=np.zeros((0, width or 2)), name=label, in_place=True)
+        model = _SymbolicModel(mod, np.zeros((0, width or 2)), label)
         _COMPILED[key] = model
     return model
 

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -18,6 +21,14 @@ v, w = sp.symbols("v w")
 ox, oy = sp.symbols("ox oy")
 STATE = [x, y, h]
 RHO3, RHO4 = 5.0, 4.0
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _own_cache(tmp_path_factory):
+    """This module's models are cached in a folder of its own, not in the user's cache."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("SQPBMPC_CACHE_DIR", str(tmp_path_factory.mktemp("sqpbmpc-cache")))
+        yield
 
 
 def _arc():
@@ -254,3 +265,116 @@ def test_solve_reaches_the_optimum_of_the_hand_written_model():
     assert rs.fun == pytest.approx(rh.fun, rel=1e-8, abs=1e-10)
     np.testing.assert_allclose(np.concatenate(rs.theta), np.concatenate(rh.theta), atol=1e-6)
     np.testing.assert_allclose(rs.tau, rh.tau, atol=1e-6)
+
+
+# ------------------------------------------------------------------ the disk cache
+_BUILD = r"""
+import json, sys, time
+import numpy as np, sympy as sp
+import sqpbmpc
+from sqpbmpc import SwitchedProblem, symbolic
+start = time.perf_counter()
+x, y, h, v, w, ox, oy = sp.symbols("x y h v w ox oy")
+arc = symbolic.behavior([x, y, h], [v, w], [v * sp.cos(h), v * sp.sin(h), w], name="arc")
+L = symbolic.running_cost([x, y, h], [v, w], (v - 1) ** 2 + w ** 2 / 2
+                          + 50 * symbolic.env_sum((ox, oy), sp.exp(-4 * ((x - ox) ** 2 + (y - oy) ** 2))))
+phi = symbolic.terminal_cost([x, y, h], 10 * (x - 5) ** 2 + (y - 1) ** 2)
+model = symbolic.compiled_model([arc] * 3, L)
+env = np.array([[1.0, 0.2], [2.0, -0.3]])
+f, Lv = model.rhs_values(1, [0.3, 0.1, 0.2], [1.0, 0.5], env)
+out = {"L": Lv, "f": f.tolist(), "plain": [L.fun([0.3, 0.1, 0.2], [1.0, 0.5], env), phi.fun([1.0, 2.0, 0.0], None),
+                                           arc.jac_x([0.3, 0.1, 0.2], [1.0, 0.5]).tolist()]}
+if "solve" in sys.argv:
+    P = SwitchedProblem([arc] * 3, L, phi, horizon=3.0, compiled=model, params_lower=[0.0, -2.0],
+                        params_upper=[1.5, 2.0])
+    res = sqpbmpc.solve_sqp(P, np.array([0.0, 0.0, 0.1]), 0.0, [np.array([1.0, 0.1])] * 3, np.array([1.0, 2.0]), env)
+    out["fun"] = res.fun
+out["seconds"] = time.perf_counter() - start
+out["cache"] = symbolic.cache_info()
+print(json.dumps(out))
+"""
+
+
+def _build(cache, *args, timeout=600):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "SQPBMPC_CACHE_DIR": str(cache)}
+    proc = subprocess.run([sys.executable, "-c", _BUILD, *args], env=env, capture_output=True, text=True,
+                          timeout=timeout)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _entries_in(cache):
+    return sorted((cache / "symbolic").glob("sqpbmpc_generated_*.py"))
+
+
+def test_second_build_loads_from_the_cache_and_corrupt_entries_are_rebuilt(tmp_path):
+    import concurrent.futures
+
+    # Two processes building the same models at once into an empty cache.
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        both = list(pool.map(lambda _: _build(tmp_path), range(2)))
+    cold = both[0]
+    assert cold["cache"]["loaded"] + cold["cache"]["built"] == 4 and cold["cache"]["memory"] == 0
+    assert both[0]["L"] == both[1]["L"] and both[0]["plain"] == both[1]["plain"]
+    assert not list((tmp_path / "symbolic").glob("*.tmp"))
+    files = _entries_in(tmp_path)
+    assert len(files) == 4  # behavior, running and terminal costs, the model
+    warm = _build(tmp_path)
+    assert warm["cache"] == {"built": 0, "loaded": 4, "rebuilt": 0, "memory": 0}
+    assert _entries_in(tmp_path) == files
+    assert warm["L"] == cold["L"] and warm["f"] == cold["f"] and warm["plain"] == cold["plain"]
+    assert cold["L"] == pytest.approx(cold["plain"][0], rel=1e-14)
+
+    # A changed coefficient in the model's kernels (same length): the checksum fails, the entry is rebuilt.
+    model = next(f for f in files if "_model_" in f.name)
+    text = model.read_text()
+    assert "50*_a0" in text
+    model.write_text(text.replace("50*_a0", "51*_a0"))
+    # numba's index of a function garbled as well: it is not trusted either.
+    index = sorted((tmp_path / "symbolic" / "__pycache__").glob(f"{model.stem}.rhs-*.nbi"))
+    assert index
+    index[0].write_bytes(b"garbage")
+    again = _build(tmp_path)
+    assert again["cache"] == {"built": 0, "loaded": 3, "rebuilt": 1, "memory": 0}
+    assert again["L"] == cold["L"]
+    assert "51*_a0" not in model.read_text()
+
+    # A file whose stored key is another one (a stale entry under this name) is rebuilt too.
+    lines = model.read_text().split("\n")
+    assert lines[1].startswith("# key: ")
+    lines[1] = "# key: " + "0" * 64
+    model.write_text("\n".join(lines))
+    assert _build(tmp_path)["cache"]["rebuilt"] == 1
+    assert _build(tmp_path)["cache"] == warm["cache"]
+
+
+def test_without_a_writable_cache_models_are_made_in_memory(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    run = _build(blocker / "cache")
+    assert run["cache"] == {"built": 0, "loaded": 0, "rebuilt": 0, "memory": 4}
+
+
+def test_cache_dir_rules(monkeypatch, tmp_path):
+    monkeypatch.setenv("SQPBMPC_CACHE_DIR", str(tmp_path / "here"))
+    assert symbolic.cache_dir() == tmp_path / "here"
+    monkeypatch.delenv("SQPBMPC_CACHE_DIR")
+    if sys.platform.startswith("linux"):
+        monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+        assert symbolic.cache_dir() == tmp_path / "xdg" / "sqpbmpc"
+        monkeypatch.setenv("XDG_CACHE_HOME", "relative/ignored")
+        assert symbolic.cache_dir() == Path.home() / ".cache" / "sqpbmpc"
+
+
+@pytest.mark.slow
+def test_warm_cache_makes_build_and_first_solve_at_least_3x_faster(tmp_path):
+    cold = _build(tmp_path, "solve")
+    warm = _build(tmp_path, "solve")
+    assert warm["cache"]["loaded"] == 4 and cold["cache"]["built"] == 4
+    assert warm["fun"] == cold["fun"]
+    assert warm["seconds"] * 3 <= cold["seconds"], (cold["seconds"], warm["seconds"])
