@@ -121,22 +121,27 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(name)
             return 0
         if args.command == "run":
+            from .experiments.cases import Case
             from .experiments.io import prepare_output_dir
-            from .experiments.runner import CaseSpec, run_case, write_case
+            from .experiments.report import fmt
+            from .experiments.runner import run_case, write_case
+            from .qp import resolve_backend
 
             if args.env is not None and args.problem != "navigation":
                 raise SQPBMPCError("--env applies to the navigation problem only")
             if args.paper_cost and args.problem != "orbit":
                 raise SQPBMPCError("--paper-cost applies to the orbit problem only")
-            spec = CaseSpec(args.problem, args.env, args.switches, args.qp_solver,
-                            {"rho_r": 0.0} if args.paper_cost else {})
+            case = Case(args.problem, args.env, args.switches, args.qp_solver,
+                        {"rho_r": 0.0} if args.paper_cost else {})
+            resolve_backend(case.qp_solver)  # a typo fails at once
             out = prepare_output_dir(args.out, force=args.force)
-            result = run_case(spec)
+            result = run_case(case)
             write_case(out, result)
             s = result.summary
-            print(f"{spec.key}: closed-loop cost {s['closed_loop_cost']:.4f}, success {s['success']}, "
+            print(f"{case.id}: closed-loop cost {fmt(s['closed_loop_cost'], '.4f')}, success {s['success']}, "
                   f"collision {s['collision']}, {s['steps']} steps, median solve "
-                  f"{1e3 * s['solve_time_median_s']:.1f} ms; wrote {out}/log.csv, summary.json, trajectory.png")
+                  f"{fmt(s['solve_time_median_s'], '.1f', scale=1e3)} ms; wrote {out}/log.csv, summary.json, "
+                  "trajectory.png")
             return 0
         if args.command == "reproduce":
             from .experiments.reproduce import reproduce
@@ -145,8 +150,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                              force=args.force, echo=_echo)
             held = sum(1 for c in data["claims"] if c["holds"])
             checked = sum(1 for c in data["claims"] if c["holds"] is not None)
+            failed = sum(1 for c in data["cases"] if c["status"] != "ok")
             print(f"wrote {args.out}/report.md and results.json ({len(data['cases'])} closed loops, "
-                  f"{held} of {checked} claims hold)")
+                  + (f"{failed} failed, " if failed else "") + f"{held} of {checked} claims hold)")
             return 0
         if args.command == "compare":
             from .experiments.compare import compare
@@ -169,10 +175,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             resolve_backend(args.qp_solver)
             rows = run_constrained(args.out, quick=args.quick, qp_solver=args.qp_solver, force=args.force,
                                    echo=_echo)
-            print(f"wrote {args.out}/report.md and results.csv ({len(rows)} closed loops)")
+            failed = sum(1 for r in rows if r["status"] != "ok")
+            print(f"wrote {args.out}/report.md and results.csv ({len(rows)} closed loops"
+                  + (f", {failed} failed)" if failed else ")"))
             return 0
         if args.command == "bench":
-            from .bench import run_benchmarks
+            from .experiments.performance import run_benchmarks
             from .qp import resolve_backend
 
             resolve_backend(args.qp_solver)  # fail at once, not after minutes of benchmarks

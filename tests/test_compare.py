@@ -13,26 +13,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import sqpbmpc
+
 from sqpbmpc.problems import navigation_problem, orbit_problem
 from sqpbmpc import SQPOptions
 from sqpbmpc.cli import main
-from sqpbmpc.experiments.compare import (
-    RESULT_COLUMNS,
-    CompareCase,
-    ResultsSchemaError,
-    comparison_cases,
-    comparison_tasks,
-    compare,
-    read_results,
-    shifted_geometric_mean,
-    write_results,
-)
-from sqpbmpc.experiments.methods import METHODS, make_controller
+from sqpbmpc.experiments.cases import Case
+from sqpbmpc.experiments.compare import comparison_cases, comparison_tasks, compare
+from sqpbmpc.experiments.methods import METHODS, StepRecorder, make_controller, make_optimizer
+from sqpbmpc.experiments.report import shifted_geometric_mean
+from sqpbmpc.experiments.results import RESULT_COLUMNS, ResultsSchemaError, read_results, write_results
 
 ROOT = Path(__file__).resolve().parents[1]
 
 #: Three MPC steps of the orbit: enough to exercise every column, short enough for the default suite.
-TINY = [CompareCase("orbit", None, 1, 0.3)]
+TINY = [Case("orbit", None, 1, duration=0.3)]
 
 
 def raising_backend(problem):
@@ -141,7 +136,7 @@ class Interrupt(Exception):
 
 
 def test_resume_after_an_interruption_loses_and_duplicates_nothing(tmp_path):
-    cases = [CompareCase("orbit", None, 0, 0.3), CompareCase("orbit", None, 1, 0.3)]
+    cases = [Case("orbit", None, 0, duration=0.3), Case("orbit", None, 1, duration=0.3)]
     kw = dict(cases=cases, methods=["sqp", "projected-gradient"], qp_solvers=["osqp", "daqp"])
     expected = {t.key for t in comparison_tasks(cases, ["osqp", "daqp"], ["sqp", "projected-gradient"],
                                                 ["1e-10"])}
@@ -208,8 +203,6 @@ def test_quick_suite_covers_every_environment_and_backend():
     full = comparison_cases()
     assert {c.switches for c in full} == {0, 1, 2, 3, 4} and all(c.duration is None for c in full)
     tasks = comparison_tasks(cases, methods=["sqp", "projected-gradient", "slsqp"])
-    import sqpbmpc
-
     assert {t.backend for t in tasks if t.method == "sqp"} == set(sqpbmpc.available_qp_solvers())
     assert {"osqp", "clarabel"} <= {t.backend for t in tasks}
 
@@ -263,7 +256,9 @@ def test_process_pool_and_a_killed_run_resume(tmp_path):
 @pytest.mark.parametrize("method", [m for m in METHODS if m != "casadi-ipopt"])
 def test_every_method_plugs_into_the_controller_step(method):
     sc = orbit_problem(2)
-    ctl = make_controller(method, sc, "osqp", SQPOptions.for_mpc(max_iter=10))
+    recorder = StepRecorder(make_optimizer(method, sc, "osqp"))
+    ctl = make_controller(method, sc, "osqp", SQPOptions.for_mpc(max_iter=10), optimizer=recorder)
+    assert type(ctl) is sqpbmpc.MPCController and ctl.optimizer is recorder  # composed, not subclassed
     x, t = sc.x0, 0.0
     costs = []
     for _ in range(3):
@@ -272,14 +267,16 @@ def test_every_method_plugs_into_the_controller_step(method):
         assert step.ok and r is not None
         if method != "sqp":
             assert r.message.startswith(method)  # the method solved it, not the SQP
+        assert isinstance(r.status, sqpbmpc.SQPStatus) and r.success == r.status.converged
         th = np.concatenate(step.plan_theta)
         assert np.all(th >= sc.problem.params_lower) and np.all(th <= sc.problem.params_upper)
         assert step.plan_tau[0] >= t + sc.dt and np.all(np.diff(step.plan_tau) >= 0)
         assert step.plan_tau[-1] <= t + sc.problem.horizon
         assert r.fun == pytest.approx(sc.problem.cost(x, t, step.plan_theta, step.plan_tau))
+        assert recorder.records[t]["fun"] == r.fun and recorder.records[t]["nit"] == r.nit
         costs.append(r.fun)
         t += sc.dt
-    assert len(ctl.records) == 3
+    assert sorted(recorder.records) == pytest.approx([0.0, sc.dt, 2 * sc.dt])
     # One step from the initial plan decreases the cost.
     ctl.reset()
     theta0, tau0 = ctl.initial_plan(0.0)
@@ -287,9 +284,39 @@ def test_every_method_plugs_into_the_controller_step(method):
     assert ctl.step(sc.x0, 0.0).result.fun < J0
 
 
+def test_nothing_subclasses_the_controller():
+    """Outer methods are composed into MPCController (optimizer=), never subclasses overriding a step."""
+    import ast
+
+    for path in sorted((ROOT / "sqpbmpc").rglob("*.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ClassDef):
+                bases = [ast.unparse(b) for b in node.bases]
+                assert not any(b.endswith("MPCController") for b in bases), f"{path.name}: {node.name}({bases})"
+
+
+def test_outer_methods_measure_violation_by_plan_violation():
+    """A returned point's violation is the library's plan_violation, in absolute switch times."""
+    from sqpbmpc.experiments.outer import StepProblem
+    from sqpbmpc.feasible import plan_violation
+
+    sc = orbit_problem(2)
+    P = sc.problem
+    step = StepProblem(P, sc.x0, 3.0, None, SQPOptions.for_mpc(), sc.dt)
+    z = step.start(sc.theta0, sc.initial_tau(3.0))
+    assert step.violation(z) == 0.0
+    bad = z.copy()
+    bad[P.layout.n_theta] = 0.5 * sc.dt  # first interval too short
+    bad[0] = P.params_upper[0] + 0.25  # a parameter above its bound
+    expected = plan_violation(P, 3.0, P.layout.unpack_theta(bad), 3.0 + bad[P.layout.n_theta:], sc.dt)
+    assert step.violation(bad) == expected == pytest.approx(0.25)
+    assert step.violation(step.project(bad)) == 0.0
+
+
 def test_casadi_transcription_is_the_same_cost():
     pytest.importorskip("casadi", reason="casadi is not installed (the casadi extra)")
-    from sqpbmpc.experiments.casadi_baseline import CasadiController, CasadiStepSolver
+    from sqpbmpc.experiments.casadi_baseline import CasadiIpopt, CasadiStepSolver, solve_mpc_step
 
     rng = np.random.default_rng(7)
     for sc, x0 in ((orbit_problem(2), np.array([-1.0, 0.5, 0.3])),
@@ -302,8 +329,11 @@ def test_casadi_transcription_is_the_same_cost():
                                 np.sort(rng.uniform(0.0, P.horizon, P.n_switches))))
             assert solver.cost(x0, z, env) == pytest.approx(P.evaluate(x0, 0.0, z, env).fun, rel=1e-12)
     sc = orbit_problem(2)
-    ctl = CasadiController(sc, options=SQPOptions(max_iter=50))
+    ctl = sqpbmpc.MPCController(sc.problem, sc.dt, options=SQPOptions(max_iter=50), theta0=sc.theta0,
+                                optimizer=CasadiIpopt(sc), warm_hessian=False)
     step = ctl.step(sc.x0, 0.0)
     assert step.ok and step.result.message.startswith("casadi-ipopt")
     theta0, tau0 = ctl.initial_plan(0.0)
     assert step.result.fun < sc.problem.cost(sc.x0, 0.0, theta0, tau0)
+    one = solve_mpc_step(sc, sc.x0, 0.0, theta0, tau0, options=SQPOptions(max_iter=50))
+    assert one.fun == step.result.fun

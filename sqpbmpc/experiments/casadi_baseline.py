@@ -11,24 +11,26 @@ single-shooting NLP as the SQP's:
     \theta_{lb} \le \theta \le \theta_{ub},\quad
     s_{\min} \le s_i \le \Delta,\quad s_i - s_{i+1} \le 0,
 
-with :math:`J` integrated exactly as :mod:`sqpbmpc.simulate` does: interval
+with :math:`J` integrated as :mod:`sqpbmpc.simulate` does: interval
 :math:`i` of duration :math:`h_i = s_{i+1} - s_i` (``s_0 = 0``,
-``s_{N+1} = Delta``) in ``K`` RK4 steps of size :math:`h_i / K` on the
-augmented state :math:`(x, q)`, :math:`\dot q = L_i`. CasADi differentiates
-the unrolled integrator (exact gradient and Hessian of the same discrete
-cost), and IPOPT solves the NLP from the same warm start the other methods
-get (:meth:`~sqpbmpc.MPCController.shifted_plan`), primal only.
+``s_{N+1} = Delta``) in ``K`` steps of size :math:`h_i / K` of the library's
+own RK4 step (:func:`sqpbmpc.simulate.rk4_step`, pure arithmetic, so it runs
+on CasADi symbols) on the augmented state :math:`(x, q)`,
+:math:`\dot q = L_i`. CasADi differentiates the unrolled integrator (exact
+gradient and Hessian of the same discrete cost), and IPOPT solves the NLP
+from the same warm start the other methods get
+(:meth:`~sqpbmpc.MPCController.shifted_plan`), primal only.
 
-The NLP is built once per problem and horizon layout (:class:`CasadiStepSolver`)
-and reused at every step with the state and the sensor scan as parameters;
-the navigation scan enters as ``n_rays`` points with a 0/1 mask, so that the
-NLP keeps its size whatever the number of hits. Building takes a second or so
-and is not part of any step's time.
+The NLP is built once per problem, first interval and options
+(:class:`CasadiStepSolver`) and reused at every step with the state and the
+sensor scan as parameters; the navigation scan enters as ``n_rays`` points
+with a 0/1 mask, so that the NLP keeps its size whatever the number of hits.
+Building takes a second or so.
 
-:class:`CasadiController` is a controller with the
-:class:`~sqpbmpc.MPCController` step interface (``step(x, t, env)``), for
-closed loops, comparisons and benchmarks; :func:`solve_mpc_step` solves one
-step on its own. Needs the ``casadi`` extra (``pip install 'sqpbmpc[casadi]'``).
+:class:`CasadiIpopt` is the optimizer of an :class:`~sqpbmpc.MPCController`
+(``MPCController(problem, dt, optimizer=CasadiIpopt(scenario))``), for closed
+loops, comparisons and benchmarks; :func:`solve_mpc_step` solves one step on
+its own. Needs the ``casadi`` extra (``pip install 'sqpbmpc[casadi]'``).
 """
 
 from __future__ import annotations
@@ -42,11 +44,12 @@ import numpy as np
 
 from ..exceptions import InvalidArgumentError, SQPBMPCError
 from ..options import SQPOptions
-from ..result import SQPResult
-from .methods import OuterMethodController
+from ..result import SQPResult, SQPStatus
+from ..simulate import rk4_step
+from .outer import OuterMethod, StepProblem
 
 __all__ = ["casadi_available", "CasadiModel", "casadi_model", "CasadiStepSolver", "CasadiSolution",
-           "CasadiController", "solve_mpc_step"]
+           "CasadiIpopt", "solve_mpc_step"]
 
 
 def casadi_available() -> bool:
@@ -221,6 +224,7 @@ class CasadiStepSolver:
         lay = P.layout
         nt, N, n, H = lay.n_theta, P.n_switches, lay.size, P.horizon
         self.min_first_interval = float(min_first_interval) if N else 0.0
+        self.max_iter = int(options.max_iter)
         z = ca.SX.sym("z", n)
         x0 = ca.SX.sym("x0", self.model.n_state)
         envp = ca.SX.sym("env", self.model.n_env)
@@ -242,25 +246,25 @@ class CasadiStepSolver:
         self.n_g = max(N - 1, 0)
 
     def _cost_expr(self, ca, z, x0, envp):
-        """The discrete cost of :mod:`sqpbmpc.simulate`, unrolled: same RK4 nodes and weights."""
+        """The discrete cost of :mod:`sqpbmpc.simulate`, unrolled: the library's RK4 step on ``(x, q)``."""
         P = self.problem
         lay = P.layout
         off = lay.offsets
         nt, N, H, K = lay.n_theta, P.n_switches, P.horizon, P.steps_per_interval
+        n = self.model.n_state
         edges = [0] + [z[nt + i] for i in range(N)] + [H]
-        x = x0
-        J = 0
+        y = ca.vertcat(x0, 0)
         for i in range(N + 1):
             th = z[int(off[i]):int(off[i + 1])]
             h = (edges[i + 1] - edges[i]) / K
+
+            def f(y, th=th):
+                dx, L = self.model.rhs(y[:n], th, envp)
+                return ca.vertcat(dx, L)
+
             for _ in range(K):
-                k1, l1 = self.model.rhs(x, th, envp)
-                k2, l2 = self.model.rhs(x + 0.5 * h * k1, th, envp)
-                k3, l3 = self.model.rhs(x + 0.5 * h * k2, th, envp)
-                k4, l4 = self.model.rhs(x + h * k3, th, envp)
-                x = x + h * (k1 / 6 + k2 / 3 + k3 / 3 + k4 / 6)
-                J = J + h * (l1 / 6 + l2 / 3 + l3 / 3 + l4 / 6)
-        return J + self.model.terminal(x, envp)
+                y = rk4_step(f, y, h)
+        return y[n] + self.model.terminal(y[:n], envp)
 
     def _par(self, x0, env) -> np.ndarray:
         return np.concatenate((np.asarray(x0, dtype=float), self.model.encode_env(env)))
@@ -284,54 +288,84 @@ class CasadiStepSolver:
             nfev=int(st.get("n_call_nlp_f", 0)), njev=int(st.get("n_call_nlp_grad_f", 0)), time=elapsed)
 
 
-class CasadiController(OuterMethodController):
-    """IPOPT on the CasADi transcription, with the :class:`~sqpbmpc.MPCController` step interface.
+class CasadiIpopt(OuterMethod):
+    """IPOPT on the CasADi transcription of a reference scenario, as an optimizer of the controller.
 
     Parameters
     ----------
     scenario : sqpbmpc.problems.Scenario
-        The reference scenario (problem, control period, initial parameters).
+        The reference scenario whose problem the controller solves.
     options : SQPOptions, optional
-        Tolerance and budgets (see :class:`CasadiStepSolver`).
-    min_first_interval : float or None
-        As for :class:`~sqpbmpc.MPCController` (``None``: one control period).
+        Tolerance and budgets of IPOPT (see :class:`CasadiStepSolver`); by
+        default those the controller passes at the first call.
     ipopt_options : mapping, optional
         Further IPOPT options.
-    env_filter : callable, optional
-        As for :class:`~sqpbmpc.MPCController`.
 
     Notes
     -----
-    Every step warm-starts IPOPT from
-    :meth:`~sqpbmpc.MPCController.shifted_plan`, projects IPOPT's point onto
-    the feasible set (its violation before the projection is reported as
-    ``max_qp_violation``), and evaluates the projected plan with the
-    problem's own simulation and adjoint (one evaluation, part of the step),
-    so that ``fun`` and ``kkt_residual`` are measured as for every other
-    method. ``nfev`` and ``njev`` count IPOPT's evaluations plus that one.
+    Every step warm-starts IPOPT from the controller's shifted plan, projects
+    IPOPT's point onto the feasible set (its violation before the projection
+    is reported as ``max_qp_violation``), and evaluates the projected plan
+    with the problem's own simulation and adjoint (one evaluation, part of
+    the step), so that ``fun`` and ``kkt_residual`` are measured as for every
+    other method. ``nfev`` and ``njev`` count IPOPT's evaluations plus that
+    one. The NLP is built at the first call (with that call's options unless
+    ``options`` is given) and kept per first-interval length and options:
+    IPOPT's options are fixed when it is built.
+
+    Examples
+    --------
+    >>> import sqpbmpc
+    >>> from sqpbmpc.problems import orbit_problem
+    >>> sc = orbit_problem(2)
+    >>> ctl = sqpbmpc.MPCController(sc.problem, sc.dt, optimizer=CasadiIpopt(sc), warm_hessian=False)
+    >>> ctl.step(sc.x0, 0.0).result.message.startswith("casadi-ipopt")  # doctest: +SKIP
+    True
     """
 
     method = "casadi-ipopt"
 
-    def __init__(self, scenario, options: SQPOptions | None = None, min_first_interval: float | None = None,
-                 max_iter: int | None = None, max_time: float | None = None,
-                 ipopt_options: Mapping[str, Any] | None = None, env_filter: Callable | None = None):
-        super().__init__(scenario.problem, scenario.dt, options=options, theta0=scenario.theta0,
-                         min_first_interval=min_first_interval, max_iter=max_iter, max_time=max_time,
-                         env_filter=env_filter)
-        self.solver = CasadiStepSolver(scenario, self.min_first_interval, self.options, ipopt_options)
+    def __init__(self, scenario, options: SQPOptions | None = None,
+                 ipopt_options: Mapping[str, Any] | None = None):
+        if scenario.problem.constraint_list:
+            raise InvalidArgumentError("the CasADi transcription holds the bounds and the order of the switch "
+                                       "times only, not the problem's further constraints")
+        self.scenario = scenario
+        self.options = options
+        self.ipopt_options = dict(ipopt_options or {})
+        self._solvers: dict[tuple, CasadiStepSolver] = {}
 
-    def solve(self, x, t, theta, tau, env) -> SQPResult:
-        obj = self._objective(x, t, env)
-        z0 = self._start(theta, tau, t)
-        sol = self.solver.solve(x, z0, env)
+    def __repr__(self) -> str:
+        return f"CasadiIpopt({self.scenario.name!r})"
+
+    def solver(self, min_first_interval: float, options: SQPOptions | None = None) -> CasadiStepSolver:
+        """The NLP of a step with this first-interval minimum (built at the first request)."""
+        opt = self.options or options or SQPOptions.for_mpc()
+        key = (float(min_first_interval), opt.tol, opt.max_iter, opt.max_time)
+        solver = self._solvers.get(key)
+        if solver is None:
+            solver = self._solvers[key] = CasadiStepSolver(self.scenario, min_first_interval, opt,
+                                                           self.ipopt_options)
+        return solver
+
+    def solve(self, step: StepProblem, theta0, tau0) -> SQPResult:
+        nlp = self.solver(step.min_first_interval, step.options)
+        obj = step.objective
+        z0 = step.start(theta0, tau0)
+        sol = nlp.solve(step.x, z0, step.env)
         obj.nfev += sol.nfev
         obj.njev += sol.njev
         if not np.all(np.isfinite(sol.z)):
-            return self._result(obj, t, z0, None, 6, sol.iterations, f"IPOPT: {sol.return_status}")
-        status = 2 if sol.iterations >= self.options.max_iter else (3 if "Time" in sol.return_status else 5)
-        return self._finish(obj, t, sol.z, status, sol.iterations, f"IPOPT: {sol.return_status}",
-                            own_success=sol.success)
+            return self.result(step, z0, None, SQPStatus.SIMULATION_FAILED, sol.iterations,
+                               f"IPOPT: {sol.return_status}")
+        if sol.iterations >= nlp.max_iter:
+            status = SQPStatus.MAX_ITER
+        elif "Time" in sol.return_status:
+            status = SQPStatus.MAX_TIME
+        else:
+            status = SQPStatus.NO_DESCENT
+        return self.finish(step, sol.z, status, sol.iterations, f"IPOPT: {sol.return_status}",
+                           own_success=sol.success)
 
 
 def solve_mpc_step(scenario, x0, t0: float, theta0, tau0, env: Any = None, options: SQPOptions | None = None,
@@ -350,7 +384,7 @@ def solve_mpc_step(scenario, x0, t0: float, theta0, tau0, env: Any = None, optio
     env : object, optional
         Sensor data (the navigation scan).
     options : SQPOptions, optional
-        Tolerance and budgets.
+        Tolerance and budgets (default :meth:`SQPOptions.for_mpc <sqpbmpc.SQPOptions.for_mpc>`).
     min_first_interval : float or None
         ``None``: the scenario's control period.
     ipopt_options : mapping, optional
@@ -361,7 +395,10 @@ def solve_mpc_step(scenario, x0, t0: float, theta0, tau0, env: Any = None, optio
     SQPResult
         The projected plan, evaluated with the problem's own simulation and adjoint.
     """
-    ctl = CasadiController(scenario, options=options, min_first_interval=min_first_interval,
-                           ipopt_options=ipopt_options)
-    x = ctl.problem.validate_state(x0)
-    return ctl.solve(x, float(t0), list(theta0), np.asarray(tau0, dtype=float), env)
+    P = scenario.problem
+    first = scenario.dt if min_first_interval is None else float(min_first_interval)
+    options = SQPOptions.for_mpc() if options is None else options
+    x = P.validate_state(x0)
+    return CasadiIpopt(scenario, ipopt_options=ipopt_options)(
+        P, x, float(t0), list(theta0), np.asarray(tau0, dtype=float), env, options=options,
+        min_first_interval=first if P.n_switches else 0.0)

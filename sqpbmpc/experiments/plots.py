@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..exceptions import SQPBMPCError
+from .report import fmt
 
-__all__ = ["plot_case", "draw_environment", "draw_orbit_field", "bar_chart", "figure"]
+__all__ = ["plot_case", "draw_environment", "draw_orbit_field", "bar_chart", "figure", "matplotlib_available"]
 
 
 def _plt():
@@ -18,6 +19,15 @@ def _plt():
     except ImportError as exc:  # matplotlib is the optional 'plot' extra
         raise SQPBMPCError("figures need matplotlib: pip install 'sqpbmpc[plot]'") from exc
     return plt
+
+
+def matplotlib_available() -> bool:
+    """Whether matplotlib (the optional ``plot`` extra) can be imported, for reports without figures."""
+    try:
+        _plt()
+    except SQPBMPCError:
+        return False
+    return True
 
 
 def figure(ncols: int = 1, nrows: int = 1, size=(5.0, 4.5)):
@@ -66,7 +76,7 @@ def _orbit_axes(ax, sc):
 
 
 def plot_case(result, n_plans: int = 6):
-    """Trajectory of one closed-loop run with some of its planned trajectories."""
+    """Trajectory of one closed-loop run (a :class:`~sqpbmpc.experiments.runner.CaseResult`) with some of its plans."""
     sc = result.scenario
     log = result.log
     fig, axes = figure()
@@ -74,7 +84,7 @@ def plot_case(result, n_plans: int = 6):
     if sc.name == "orbit":
         _orbit_axes(ax, sc)
     else:
-        draw_environment(ax, result.spec.env)
+        draw_environment(ax, result.case.env)
     ax.plot(log.x[:, 0], log.x[:, 1], color="tab:blue", lw=2, label="closed loop")
     picks = np.linspace(0, len(log.plans) - 1, min(n_plans, len(log.plans))).astype(int) if log.plans else []
     for k in picks:
@@ -83,7 +93,7 @@ def plot_case(result, n_plans: int = 6):
     if len(picks):
         ax.plot([], [], color="tab:orange", lw=1, label="planned")
     s = result.summary
-    ax.set_title(f"{result.spec.key}: cost {s['closed_loop_cost']:.2f}, "
+    ax.set_title(f"{result.case.id}: cost {fmt(s['closed_loop_cost'], '.2f')}, "
                  f"{'success' if s['success'] else 'no success'}", fontsize=9)
     ax.legend(fontsize=8, loc="best")
     return fig

@@ -1,32 +1,38 @@
-"""``sqpbmpc bench``: the performance table, with every target and whether it is met.
+"""``sqpbmpc bench``: the performance report, with every target and whether it is met.
 
 Timings are taken in one process, one after the other, so that figures that are
 compared (plain against compiled, one backend against another, sqpbmpc against
 CasADi + IPOPT) are ratios measured under the same load. Each figure is the
-best of several repeats unless it says median or p90.
+best of several repeats unless it says median or p90. The closed loops are
+cases of the one runner (:func:`~sqpbmpc.experiments.runner.run_case`), the
+evaluation timings come from :func:`~sqpbmpc.timing.time_evaluations`,
+and the report is written by the one report writer
+(:class:`~sqpbmpc.experiments.report.Report`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import platform
-import sys
 import time
-from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
 import qpsolvers
 
-from . import __version__
-from .benchmark import time_evaluations
-from .closedloop import simulate_closed_loop
-from .mpc import MPCController
-from .qp import DEFAULT_QP_SOLVER, available_qp_solvers, tolerance_options
-from .options import SQPOptions
-from .sqp import solve_sqp
+from .. import __version__
+from ..closedloop import simulate_closed_loop
+from ..mpc import MPCController
+from ..options import SQPOptions
+from ..qp import DEFAULT_QP_SOLVER, available_qp_solvers, tolerance_options
+from ..result import SQPResult
+from ..sqp import SQPOptimizer, solve_sqp
+from .cases import Case
+from .report import Report, fmt
+from .runner import run_case
+from ..timing import time_evaluations
 
-__all__ = ["run_benchmarks", "BenchReport", "TARGETS"]
+__all__ = ["run_benchmarks", "BenchReport", "SideBySide", "same_step_controller", "TARGETS"]
 
 #: The performance targets of the project (issue 7), as (key, description, limit).
 TARGETS = (
@@ -44,27 +50,18 @@ TARGETS = (
 )
 
 
-@dataclass
-class BenchReport:
-    """All figures of one benchmark run, and the rendered table."""
+class BenchReport(Report):
+    """The performance report: its markdown (:attr:`text`) and the measured figures by key.
 
-    sections: dict = field(default_factory=dict)
-    figures: dict = field(default_factory=dict)
-    lines: list = field(default_factory=list)
+    Attributes
+    ----------
+    figures : dict
+        Every measured figure (the targets' keys among them); ``bench --out`` writes it as ``bench.json``.
+    """
 
-    def add(self, line: str = "") -> None:
-        self.lines.append(line)
-
-    def table(self, header, rows) -> None:
-        self.add("| " + " | ".join(header) + " |")
-        self.add("|" + "|".join("---" for _ in header) + "|")
-        for r in rows:
-            self.add("| " + " | ".join(str(c) for c in r) + " |")
-        self.add()
-
-    @property
-    def text(self) -> str:
-        return "\n".join(self.lines) + "\n"
+    def __init__(self, title: str | None = None):
+        super().__init__(title)
+        self.figures: dict = {}
 
 
 def _scenarios(N: int, env: str = "forest", **over):
@@ -81,7 +78,7 @@ def _plan(sc):
 def _bench_evaluations(rep: BenchReport, quick: bool) -> None:
     from sqpbmpc.problems import navigation_problem, orbit_problem
 
-    rep.add("## Cost and gradient evaluation")
+    rep.heading("Cost and gradient evaluation")
     rows = []
     for label, build in (("orbit N=2", lambda c: orbit_problem(2, compiled=c)),
                          ("navigation forest N=2", lambda c: navigation_problem("forest", 2, compiled=c,
@@ -92,10 +89,10 @@ def _bench_evaluations(rep: BenchReport, quick: bool) -> None:
             x0, th, tau, env = _plan(sc)
             res[compiled] = time_evaluations(sc.problem, x0, 0.0, th, tau, env, repeat=3 if quick else 7)
         p, c = res[False], res[True]
-        rows.append([label, "plain", f"{1e6 * p['cost_s']:.0f}", f"{1e6 * p['gradient_s']:.0f}",
-                     f"{p['gradient_over_cost']:.2f}", "-"])
-        rows.append([label, "compiled", f"{1e6 * c['cost_s']:.0f}", f"{1e6 * c['gradient_s']:.0f}",
-                     f"{c['gradient_over_cost']:.2f}", f"{p['gradient_s'] / c['gradient_s']:.0f}x"])
+        rows.append([label, "plain", fmt(p["cost_s"], ".0f", scale=1e6), fmt(p["gradient_s"], ".0f", scale=1e6),
+                     fmt(p["gradient_over_cost"], ".2f"), "-"])
+        rows.append([label, "compiled", fmt(c["cost_s"], ".0f", scale=1e6), fmt(c["gradient_s"], ".0f", scale=1e6),
+                     fmt(c["gradient_over_cost"], ".2f"), fmt(p["gradient_s"] / c["gradient_s"], ".0f") + "x"])
         if label.startswith("orbit"):
             rep.figures["gradient_over_cost"] = c["gradient_over_cost"]
     rep.table(["problem", "path", "cost (us)", "gradient (us)", "gradient / cost", "compiled speed-up"], rows)
@@ -112,7 +109,7 @@ def _fit(xs, ys):
 def _bench_scaling(rep: BenchReport, quick: bool) -> None:
     from sqpbmpc.problems import orbit_problem
 
-    rep.add("## Cost growth of one gradient (orbit, compiled)")
+    rep.heading("Cost growth of one gradient (orbit, compiled)")
     Ks = np.array([10, 20, 40, 80] if not quick else [10, 40])
     tK = []
     for K in Ks:
@@ -127,12 +124,12 @@ def _bench_scaling(rep: BenchReport, quick: bool) -> None:
         tN.append(time_evaluations(sc.problem, x0, 0.0, th, tau, env, repeat=3)["gradient_s"])
     (sK, cK), r2K = _fit(Ks * 3.0, np.array(tK))
     (sN, cN), r2N = _fit(Ns + 1.0, np.array(tN))
-    rows = [[f"K = {k} (N = 2)", f"{1e6 * t:.0f}"] for k, t in zip(Ks, tK)]
-    rows += [[f"N = {n} (K = 25)", f"{1e6 * t:.0f}"] for n, t in zip(Ns, tN)]
+    rows = [[f"K = {k} (N = 2)", fmt(t, ".0f", scale=1e6)] for k, t in zip(Ks, tK)]
+    rows += [[f"N = {n} (K = 25)", fmt(t, ".0f", scale=1e6)] for n, t in zip(Ns, tN)]
     rep.table(["grid", "gradient (us)"], rows)
-    rep.add(f"Linear fits: {1e6 * sK:.2f} us per RK4 step + {1e6 * cK:.0f} us (R^2 = {r2K:.4f}); "
-            f"{1e6 * sN:.1f} us per interval + {1e6 * cN:.0f} us (R^2 = {r2N:.4f}).")
-    rep.add()
+    rep.paragraph(f"Linear fits: {fmt(sK, '.2f', scale=1e6)} us per RK4 step + {fmt(cK, '.0f', scale=1e6)} us "
+                  f"(R^2 = {fmt(r2K, '.4f')}); {fmt(sN, '.1f', scale=1e6)} us per interval + "
+                  f"{fmt(cN, '.0f', scale=1e6)} us (R^2 = {fmt(r2N, '.4f')}).")
     rep.figures.update(slope_per_step_us=1e6 * sK, slope_per_interval_us=1e6 * sN, r2_steps=r2K, r2_intervals=r2N)
 
 
@@ -152,7 +149,7 @@ class _Recorder:
 def _bench_qp(rep: BenchReport, quick: bool) -> dict:
     import scipy.sparse as sp
 
-    rep.add("## QP solve per backend (the QPs of real SQP solves)")
+    rep.heading("QP solve per backend (the QPs of real SQP solves)")
     orbit, nav = _scenarios(2)
     qps = []
     for sc in (orbit, nav):
@@ -185,19 +182,18 @@ def _bench_qp(rep: BenchReport, quick: bool) -> dict:
                 errs.append(float(np.max(np.abs(sol.x - ref))))
             times.append(best)
         per[name] = float(np.median(times))
-        rows.append([name, "sparse" if sparse else "dense", f"{1e6 * np.median(times):.0f}",
-                     f"{1e6 * np.percentile(times, 90):.0f}", f"{fails}/{len(qps)}",
-                     f"{max(errs):.1e}" if errs else "-"])
-    rows.sort(key=lambda r: float(r[2]))
-    rep.table(["backend", "matrices", "median (us)", "p90 (us)", "failed", "max |x - x_quadprog|"], rows)
-    rep.add(f"{len(qps)} QPs (dimension {qps[0].q.size} and {qps[-1].q.size}) recorded from SQP solves of orbit "
-            "and navigation, N = 2, solved with the common tolerance profile (qp_tol = 1e-10).")
-    rep.add()
+        rows.append([name, "sparse" if sparse else "dense", float(np.median(times)),
+                     float(np.percentile(times, 90)), f"{fails}/{len(qps)}", fmt(max(errs), ".1e") if errs else "-"])
+    rows.sort(key=lambda r: r[2])
+    rep.table(["backend", "matrices", "median (us)", "p90 (us)", "failed", "max |x - x_quadprog|"],
+              ([r[0], r[1], fmt(r[2], ".0f", scale=1e6), fmt(r[3], ".0f", scale=1e6), r[4], r[5]] for r in rows))
+    rep.paragraph(f"{len(qps)} QPs (dimension {qps[0].q.size} and {qps[-1].q.size}) recorded from SQP solves of "
+                  "orbit and navigation, N = 2, solved with the common tolerance profile (qp_tol = 1e-10).")
     return per
 
 
 def _bench_sqp(rep: BenchReport, quick: bool) -> None:
-    rep.add("## SQP solve per backend, cold and warm start")
+    rep.heading("SQP solve per backend, cold and warm start")
     orbit, nav = _scenarios(2)
     rows = []
     backends = available_qp_solvers() if not quick else [b for b in ("daqp", "osqp", "clarabel")
@@ -212,174 +208,178 @@ def _bench_sqp(rep: BenchReport, quick: bool) -> None:
             t = time.perf_counter()
             warm = solve_sqp(sc.problem, x1, 0.0, cold.theta, cold.tau, env, qp_solver=name, hessian=cold)
             t_warm = time.perf_counter() - t
-            rows.append([label, name, cold.nit, cold.nfev, cold.njev, f"{1e3 * t_cold:.1f}", cold.status,
-                         warm.nit, warm.nfev, f"{1e3 * t_warm:.1f}", warm.status])
+            rows.append([label, name, cold.nit, cold.nfev, cold.njev, fmt(t_cold, ".1f", scale=1e3), int(cold.status),
+                         warm.nit, warm.nfev, fmt(t_warm, ".1f", scale=1e3), int(warm.status)])
     rep.table(["problem", "backend", "cold iters", "cold cost evals", "cold gradients", "cold (ms)", "cold status",
                "warm iters", "warm cost evals", "warm (ms)", "warm status"], rows)
-    rep.add("Cold: from the initial plan, to tol = 1e-6. Warm: from the cold solution with a perturbed state "
-            "and the cold solve's BFGS matrix.")
-    rep.add()
+    rep.paragraph("Cold: from the initial plan, to tol = 1e-6. Warm: from the cold solution with a perturbed state "
+                  "and the cold solve's BFGS matrix.")
 
 
-def _goal_stop(sc):
-    if sc.name != "navigation":
-        return None
-    goal, tol = np.asarray(sc.params["goal"]), float(sc.params["goal_tolerance"])
-    return lambda t, x: bool(np.hypot(*(x[:2] - goal)) < tol)
-
-
-def _closed_loop_steps(sc, qp_solver, duration):
-    """Solve times of the warm-started steps of a closed loop (to the goal for navigation)."""
-    ctl = MPCController(sc.problem, sc.dt, qp_solver=qp_solver, theta0=sc.theta0)
-    log = simulate_closed_loop(ctl, sc.x0, 0.0, duration, sc.sense, sc.clearance, sc.robot_radius,
-                               stop=_goal_stop(sc), keep_plans=False)
-    st = log.column("solve_time")[1:]  # the first step is cold
-    return st, log
+def _closed_loop(problem: str, env: str | None, N: int, duration: float, qp_solver, method: str = "sqp"):
+    """One closed loop (to the goal for navigation): the solve times of its warm-started steps, and its log."""
+    case = Case(problem, env, N, qp_solver, duration=duration, method=method)
+    log = run_case(case, progress=False, keep_plans=False).log
+    return log.column("solve_time")[1:], log  # the first step is cold
 
 
 def _bench_mpc(rep: BenchReport, quick: bool, qp_solver: str) -> None:
-    from sqpbmpc.problems import navigation_problem, orbit_problem
-
-    rep.add(f"## MPC step (warm-started, default options, backend {qp_solver})")
-    rep.add("Orbit: the whole closed loop; navigation: start to goal. The first (cold) step is left out.")
-    rep.add()
+    rep.heading(f"MPC step (warm-started, default options, backend {qp_solver})")
+    rep.paragraph("Orbit: the whole closed loop; navigation: start to goal. The first (cold) step is left out.")
     rows = []
     Ns = (2,) if quick else (0, 1, 2, 3, 4)
     for N in Ns:
-        for label, sc, dur in (("orbit", orbit_problem(N), 10.0 if quick else 20.0),
-                               ("navigation forest", navigation_problem("forest", N), 60.0)):
-            st, log = _closed_loop_steps(sc, qp_solver, dur)
-            med, p90, mx = (1e3 * np.median(st), 1e3 * np.percentile(st, 90), 1e3 * st.max())
-            rows.append([label, N, len(st), f"{med:.2f}", f"{p90:.2f}", f"{mx:.1f}",
-                         f"{np.median(log.column('nit')):.0f}"])
+        for label, problem, env, dur in (("orbit", "orbit", None, 10.0 if quick else 20.0),
+                                         ("navigation forest", "navigation", "forest", 60.0)):
+            st, log = _closed_loop(problem, env, N, dur, qp_solver)
+            med, p90 = 1e3 * np.median(st), 1e3 * np.percentile(st, 90)
+            rows.append([label, N, len(st), fmt(med, ".2f"), fmt(p90, ".2f"), fmt(st.max(), ".1f", scale=1e3),
+                         fmt(np.median(log.column("nit")), ".0f")])
             if N == 2:
-                key = "orbit" if label == "orbit" else "navigation"
-                rep.figures[f"{key}_step_median_ms"] = med
-                rep.figures[f"{key}_step_p90_ms"] = p90
+                rep.figures[f"{problem}_step_median_ms"] = med
+                rep.figures[f"{problem}_step_p90_ms"] = p90
     rep.table(["problem", "N", "steps", "median (ms)", "p90 (ms)", "max (ms)", "median SQP iters"], rows)
 
 
-def _both_closed_loops(sc, qp_solver, casadi_baseline, duration, repeats):
+def _both_closed_loops(problem: str, env: str | None, qp_solver, duration, repeats):
     """Our closed loop and IPOPT's, ``repeats`` times alternately: pooled step times and one log of each."""
     ours, theirs = [], []
     for _ in range(repeats):
-        st, log_ours = _closed_loop_steps(sc, qp_solver, duration)
-        log_c = simulate_closed_loop(casadi_baseline.CasadiController(sc), sc.x0, 0.0, duration, sc.sense,
-                                     sc.clearance, sc.robot_radius, stop=_goal_stop(sc), keep_plans=False)
+        st, log_ours = _closed_loop(problem, env, 2, duration, qp_solver)
+        st_c, log_c = _closed_loop(problem, env, 2, duration, qp_solver, method="casadi-ipopt")
         ours.append(st)
-        theirs.append(log_c.column("solve_time")[1:])
+        theirs.append(st_c)
     return np.concatenate(ours), log_ours, np.concatenate(theirs), log_c
 
 
 def _bench_casadi(rep: BenchReport, quick: bool, qp_solver: str) -> None:
-    rep.add("## Against CasADi + IPOPT (same horizon, discretization and warm start)")
-    try:
-        from .experiments import casadi_baseline
-    except ImportError as exc:
-        casadi_baseline, why = None, str(exc)
-    else:
-        why = "" if casadi_baseline.casadi_available() else "casadi is not installed"
-    if why:
-        rep.add(f"Not run: {why}. Install the extra: `pip install 'sqpbmpc[casadi]'`.")
-        rep.add()
-        return
-    from sqpbmpc.problems import navigation_problem, orbit_problem
+    from .casadi_baseline import casadi_available
 
+    rep.heading("Against CasADi + IPOPT (same horizon, discretization and warm start)")
+    if not casadi_available():
+        rep.paragraph("Not run: casadi is not installed. Install the extra: `pip install 'sqpbmpc[casadi]'`.")
+        return
     repeats = 1 if quick else 3
-    rep.add(f"Each closed loop is run {repeats} time(s) by each method, alternately, and the medians pool "
-            "the warm-started steps of all runs: one of our closed loops takes a fraction of a second, so a "
-            "pause of the machine would otherwise move its median more than IPOPT's.")
-    rep.add()
+    rep.paragraph(f"Each closed loop is run {repeats} time(s) by each method, alternately, and the medians pool "
+                  "the warm-started steps of all runs: one of our closed loops takes a fraction of a second, so a "
+                  "pause of the machine would otherwise move its median more than IPOPT's.")
     rows = []
-    for key, label, build, dur in (("orbit", "orbit N=2", lambda: orbit_problem(2), 6.0 if quick else 20.0),
-                                   ("navigation", "navigation forest N=2", lambda: navigation_problem("forest", 2),
-                                    6.0 if quick else 60.0)):
-        ours, log_ours, theirs, log_c = _both_closed_loops(build(), qp_solver, casadi_baseline, dur, repeats)
+    for key, label, env, dur in (("orbit", "orbit N=2", None, 6.0 if quick else 20.0),
+                                 ("navigation", "navigation forest N=2", "forest", 6.0 if quick else 60.0)):
+        ours, log_ours, theirs, log_c = _both_closed_loops(key, env, qp_solver, dur, repeats)
         failed = int(np.sum(~log_c.column("ok")))
         speed = np.median(theirs) / np.median(ours)
         rep.figures[f"casadi_speedup_{key}"] = float(speed)
         rep.figures[f"casadi_cost_ratio_{key}"] = float(log_ours.closed_loop_cost / log_c.closed_loop_cost)
-        rows.append([label, f"{1e3 * np.median(ours):.2f}", f"{1e3 * np.median(theirs):.2f}", f"{speed:.1f}x",
-                     f"{log_ours.closed_loop_cost:.4f}", f"{log_c.closed_loop_cost:.4f}", failed])
+        rows.append([label, fmt(np.median(ours), ".2f", scale=1e3), fmt(np.median(theirs), ".2f", scale=1e3),
+                     fmt(speed, ".1f") + "x", fmt(log_ours.closed_loop_cost, ".4f"),
+                     fmt(log_c.closed_loop_cost, ".4f"), failed])
     rep.table(["problem", "sqpbmpc median (ms)", "CasADi+IPOPT median (ms)", "speed-up", "closed-loop cost (ours)",
                "closed-loop cost (IPOPT)", "IPOPT failed steps"], rows)
     if quick:
         return
-    _bench_casadi_environments(rep, qp_solver, casadi_baseline)
-    _bench_casadi_same_states(rep, qp_solver, casadi_baseline)
+    _bench_casadi_environments(rep, qp_solver)
+    _bench_casadi_same_states(rep, qp_solver)
 
 
-def _bench_casadi_environments(rep: BenchReport, qp_solver: str, casadi_baseline) -> None:
+def _bench_casadi_environments(rep: BenchReport, qp_solver: str) -> None:
     """Both controllers' closed loops in every navigation environment (N = 2)."""
-    from sqpbmpc.problems import ENVIRONMENTS, navigation_problem
+    from sqpbmpc.problems import ENVIRONMENTS
 
-    rep.add("### Navigation in every environment (N = 2)")
-    rep.add("A navigation closed loop is decided by its route: which side of an obstacle the first plans pass "
-            "on changes the cost several-fold (the compare report shows the same spread between runs of one "
-            "controller), so one environment says little about the cost of either method.")
-    rep.add()
+    rep.heading("Navigation in every environment (N = 2)", level=3)
+    rep.paragraph("A navigation closed loop is decided by its route: which side of an obstacle the first plans "
+                  "pass on changes the cost several-fold (the compare report shows the same spread between runs "
+                  "of one controller), so one environment says little about the cost of either method.")
     rows, speed, ratio = [], [], []
     for env in ENVIRONMENTS:
-        ours, log_ours, theirs, log_c = _both_closed_loops(navigation_problem(env, 2), qp_solver, casadi_baseline,
-                                                           60.0, 1)
+        ours, log_ours, theirs, log_c = _both_closed_loops("navigation", env, qp_solver, 60.0, 1)
         speed.append(np.median(theirs) / np.median(ours))
         ratio.append(log_ours.closed_loop_cost / log_c.closed_loop_cost)
-        rows.append([env, f"{1e3 * np.median(ours):.2f}", f"{1e3 * np.median(theirs):.2f}", f"{speed[-1]:.1f}x",
-                     f"{log_ours.closed_loop_cost:.4f}", f"{log_c.closed_loop_cost:.4f}", f"{ratio[-1]:.3f}",
-                     "yes" if log_ours.stopped_early and log_c.stopped_early else "no",
-                     int(np.sum(~log_c.column("ok")))])
+        rows.append([env, fmt(np.median(ours), ".2f", scale=1e3), fmt(np.median(theirs), ".2f", scale=1e3),
+                     fmt(speed[-1], ".1f") + "x", fmt(log_ours.closed_loop_cost, ".4f"),
+                     fmt(log_c.closed_loop_cost, ".4f"), fmt(ratio[-1], ".3f"),
+                     bool(log_ours.stopped_early and log_c.stopped_early), int(np.sum(~log_c.column("ok")))])
     gm_speed, gm_ratio = (float(np.exp(np.mean(np.log(v)))) for v in (speed, ratio))
-    rows.append(["geometric mean", "", "", f"{gm_speed:.1f}x", "", "", f"{gm_ratio:.3f}", "", ""])
+    rows.append(["geometric mean", "", "", fmt(gm_speed, ".1f") + "x", "", "", fmt(gm_ratio, ".3f"), "", ""])
     rep.figures.update(casadi_speedup_navigation_gmean=gm_speed, casadi_cost_ratio_navigation_gmean=gm_ratio)
     rep.table(["environment", "sqpbmpc median (ms)", "IPOPT median (ms)", "speed-up", "closed-loop cost (ours)",
                "closed-loop cost (IPOPT)", "cost ratio", "both reach the goal", "IPOPT failed steps"], rows)
 
 
-class _SameStates(MPCController):
-    """Our SQP step solved next to IPOPT's, from the same state and warm start, on IPOPT's closed loop."""
+class SideBySide:
+    """An optimizer that solves every step twice, back to back: one plan is applied, the other only measured.
 
-    def __init__(self, sc, ipopt, qp_solver):
-        super().__init__(sc.problem, sc.dt, qp_solver=qp_solver, theta0=sc.theta0)
-        self.ipopt = ipopt
-        self.pairs = []
-        self.times = []
+    The ``applied`` optimizer's plan drives the closed loop; the ``shadow``
+    optimizer solves the same step from the same state, sensor data and warm
+    start right before it, and its BFGS matrix is the one carried to the next
+    step (so that an SQP shadow warm-starts as in its own closed loop).
 
-    def optimize(self, x, t, theta, tau, env, hessian, options):
+    Parameters
+    ----------
+    applied, shadow : callable
+        Optimizers (see :class:`~sqpbmpc.MPCController`), e.g.
+        :class:`~sqpbmpc.experiments.casadi_baseline.CasadiIpopt` and :class:`~sqpbmpc.SQPOptimizer`.
+
+    Attributes
+    ----------
+    pairs : list of (float, float)
+        ``(shadow cost, applied cost)`` of every step.
+    times : list of (float, float)
+        ``(shadow seconds, applied seconds)`` of every step.
+    """
+
+    def __init__(self, applied: Callable[..., SQPResult], shadow: Callable[..., SQPResult]):
+        self.applied, self.shadow = applied, shadow
+        self.pairs: list = []
+        self.times: list = []
+
+    def __call__(self, problem, x0, t0: float, theta0, tau0, env: Any = None, *, options: SQPOptions | None = None,
+                 hessian: Any = None, min_first_interval: float = 0.0) -> SQPResult:
         tic = time.perf_counter()
-        ours = super().optimize(x, t, theta, tau, env, hessian, options)
+        ours = self.shadow(problem, x0, t0, theta0, tau0, env, options=options, hessian=hessian,
+                           min_first_interval=min_first_interval)
         mid = time.perf_counter()
-        theirs = self.ipopt.solve(x, t, theta, tau, env)
+        theirs = self.applied(problem, x0, t0, theta0, tau0, env, options=options, hessian=None,
+                              min_first_interval=min_first_interval)
         self.pairs.append((ours.fun, theirs.fun))
         self.times.append((mid - tic, time.perf_counter() - mid))
-        # IPOPT's plan drives the loop; our BFGS matrix carries on to our next step.
         return dataclasses.replace(theirs, hessian=ours.hessian)
 
 
-def _bench_casadi_same_states(rep: BenchReport, qp_solver: str, casadi_baseline) -> None:
+def same_step_controller(sc, qp_solver=DEFAULT_QP_SOLVER) -> tuple[MPCController, SideBySide]:
+    """IPOPT's controller for a reference scenario with our SQP solving every step alongside (:class:`SideBySide`)."""
+    from .casadi_baseline import CasadiIpopt
+
+    both = SideBySide(CasadiIpopt(sc), SQPOptimizer(qp_solver))
+    return MPCController(sc.problem, sc.dt, qp_solver=qp_solver, theta0=sc.theta0, optimizer=both), both
+
+
+def _bench_casadi_same_states(rep: BenchReport, qp_solver: str) -> None:
     """Per-step cost of both methods from identical states and warm starts."""
     from sqpbmpc.problems import navigation_problem, orbit_problem
 
-    rep.add("### Each step from the same state and warm start")
-    rep.add("Along IPOPT's own closed loop, every step is also solved by sqpbmpc (default MPC options) from the "
-            "same state, sensor scan and warm start, one right after the other; the table compares the two plans' "
-            "costs J of that step and the two solve times (the optimizer calls alone, the cold first step "
-            "left out).")
-    rep.add()
+    from .runner import _goal_stop
+
+    rep.heading("Each step from the same state and warm start", level=3)
+    rep.paragraph("Along IPOPT's own closed loop, every step is also solved by sqpbmpc (default MPC options) from "
+                  "the same state, sensor scan and warm start, one right after the other; the table compares the "
+                  "two plans' costs J of that step and the two solve times (the optimizer calls alone, the cold "
+                  "first step left out).")
     rows = []
     for key, label, sc, dur in (("orbit", "orbit N=2", orbit_problem(2), 20.0),
                                 ("navigation", "navigation forest N=2", navigation_problem("forest", 2), 60.0)):
-        ctl = _SameStates(sc, casadi_baseline.CasadiController(sc), qp_solver)
+        ctl, both = same_step_controller(sc, qp_solver)
         simulate_closed_loop(ctl, sc.x0, 0.0, dur, sc.sense, sc.clearance, sc.robot_radius,
                              stop=_goal_stop(sc), keep_plans=False)
-        ours, theirs = np.array(ctl.pairs).T
+        ours, theirs = np.array(both.pairs).T
         ok = np.isfinite(ours) & np.isfinite(theirs)
         excess = ours[ok] / theirs[ok] - 1.0
-        t_ours, t_theirs = (1e3 * np.median(v) for v in np.array(ctl.times[1:]).T)
+        t_ours, t_theirs = (1e3 * np.median(v) for v in np.array(both.times[1:]).T)
         rep.figures[f"same_state_median_excess_{key}"] = float(np.median(excess))
         rep.figures[f"same_state_speedup_{key}"] = float(t_theirs / t_ours)
-        rows.append([label, int(ok.sum()), f"{np.median(excess):+.1e}", f"{np.percentile(excess, 90):+.1e}",
-                     f"{excess.max():+.1e}", f"{excess.min():+.1e}", f"{np.mean(excess <= 1e-9):.0%}",
-                     f"{t_ours:.2f}", f"{t_theirs:.2f}", f"{t_theirs / t_ours:.1f}x"])
+        rows.append([label, int(ok.sum()), fmt(np.median(excess), "+.1e"), fmt(np.percentile(excess, 90), "+.1e"),
+                     fmt(excess.max(), "+.1e"), fmt(excess.min(), "+.1e"), fmt(np.mean(excess <= 1e-9), ".0%"),
+                     fmt(t_ours, ".2f"), fmt(t_theirs, ".2f"), fmt(t_theirs / t_ours, ".1f") + "x"])
     rep.table(["problem", "steps", "median J_ours/J_IPOPT - 1", "p90", "max", "min", "steps with J_ours <= J_IPOPT",
                "sqpbmpc median (ms)", "IPOPT median (ms)", "speed-up"], rows)
 
@@ -399,12 +399,9 @@ def run_benchmarks(quick: bool = False, qp_solver: str = DEFAULT_QP_SOLVER, echo
     casadi : bool
         Run the CasADi + IPOPT comparison (needs the ``casadi`` extra).
     """
-    rep = BenchReport()
-    rep.add(f"# sqpbmpc {__version__} benchmark ({'quick' if quick else 'full'})")
-    rep.add()
-    rep.add(f"Machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
-            f"Python {sys.version.split()[0]}, numpy {np.__version__}, qpsolvers {qpsolvers.__version__}.")
-    rep.add()
+    rep = BenchReport(f"sqpbmpc {__version__} benchmark ({'quick' if quick else 'full'})")
+    rep.paragraph(f"Machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
+                  f"Python {platform.python_version()}, numpy {np.__version__}, qpsolvers {qpsolvers.__version__}.")
     import warnings
 
     for name, fn in (("evaluations", lambda: _bench_evaluations(rep, quick)),
@@ -417,7 +414,7 @@ def run_benchmarks(quick: bool = False, qp_solver: str = DEFAULT_QP_SOLVER, echo
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # backends' own warnings (e.g. OSQP's iteration limit)
             fn()
-    rep.add("## Targets")
+    rep.heading("Targets")
     rows = []
     for key, text, limit in TARGETS:
         v = rep.figures.get(key)
@@ -425,11 +422,11 @@ def run_benchmarks(quick: bool = False, qp_solver: str = DEFAULT_QP_SOLVER, echo
             rows.append([text, "not measured", "-"])
             continue
         met = v >= limit if "speedup" in key else v <= limit
-        rows.append([text, f"{v:.2f}", "met" if met else "**not met**"])
+        rows.append([text, fmt(v, ".2f"), "met" if met else "**not met**"])
     for key in ("orbit", "navigation"):
         r = rep.figures.get(f"casadi_cost_ratio_{key}")
         if r is not None:
-            rows.append([f"closed-loop cost <= CasADi + IPOPT's ({key})", f"ratio {r:.4f}",
+            rows.append([f"closed-loop cost <= CasADi + IPOPT's ({key})", f"ratio {fmt(r, '.4f')}",
                          "met" if r <= 1.0 + 1e-9 else "**not met**"])
     rep.table(["target", "measured", "status"], rows)
     return rep
