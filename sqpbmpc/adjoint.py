@@ -32,6 +32,22 @@ interval). The switch-time gradient follows as
 the jump of the Hamiltonian. Because this is the exact derivative of the
 computed cost, line searches and quasi-Newton updates see a consistent gradient.
 
+With stages at absolute times :math:`t_{k,j} = t_0 + e_i + (k + c_j)\,h_i/K`
+(:mod:`sqpbmpc.simulate`, :math:`e_i = \sum_{l<i} h_l`), a time-dependent model
+adds the adjoint of each stage's time,
+
+.. math::
+
+    \bar t_{k,j} = \bar k_j^T \frac{\partial f_i}{\partial t}(X_j, t_{k,j})
+                 + \delta\, b_j \frac{\partial L_i}{\partial t}(X_j, t_{k,j}),
+
+to the derivative with respect to the interval's own duration, weighted by
+:math:`\partial t_{k,j}/\partial h_i = (k + c_j)/K`, and, whole, to those of
+all earlier intervals (:math:`\partial t_{k,j}/\partial h_l = 1` for
+:math:`l < i`: they shift its start), so that the gradient stays the exact
+gradient of the computed cost. For a model without time these terms are zero
+and are not computed.
+
 On top of the kernel, :func:`backward` runs the sweep over a stored forward
 simulation (:class:`~sqpbmpc.simulate.ForwardSweep`), :func:`cost_gradient`
 assembles :math:`\nabla_z J` (with the switch costs' gradients) and
@@ -52,7 +68,7 @@ from .simulate import RK4_B, RK4_C
 __all__ = ["Gradient", "rk4_adjoint", "backward", "cost_gradient", "nonlinear_constraints"]
 
 
-def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight, node_src):
+def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight, node_src, t_start, timed):
     """Sweep backwards through the stored RK4 steps.
 
     The same sweep differentiates the cost and, with ``cost_weight = 0`` and
@@ -68,12 +84,14 @@ def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight,
     dur, K, th, off, env
         As for :func:`~sqpbmpc.simulate.rk4_forward`.
     jac : callable
-        ``jac(i, x, theta_i, env, fx, fp, lx, lp)``: writes
+        ``jac(i, t, x, theta_i, env, fx, fp, lx, lp, ft) -> L_t``: writes
         :math:`\\partial f_i/\\partial x` into ``fx`` ``(n, n)``,
         :math:`\\partial f_i/\\partial \\theta_i` into ``fp`` ``(n, p_i)``,
-        :math:`\\partial L_i/\\partial x` into ``lx`` ``(n,)`` and
-        :math:`\\partial L_i/\\partial \\theta_i` into ``lp`` ``(p_i,)``, all
-        zero-filled on entry (so it writes only the nonzero entries).
+        :math:`\\partial L_i/\\partial x` into ``lx`` ``(n,)``,
+        :math:`\\partial L_i/\\partial \\theta_i` into ``lp`` ``(p_i,)`` and
+        :math:`\\partial f_i/\\partial t` into ``ft`` ``(n,)``, all
+        zero-filled on entry (so it writes only the nonzero entries), and
+        returns :math:`\\partial L_i/\\partial t`, at time ``t``.
     lam_end : ndarray, shape (n,)
         :math:`\\lambda(t_0 + \\Delta) = \\nabla \\Psi`.
     cost_weight : float
@@ -81,6 +99,11 @@ def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight,
     node_src : ndarray, shape (M K + 1, n) or (0, n)
         Derivatives of node terms with respect to the node states, added to the
         costate at each node (an empty array for none).
+    t_start : ndarray, shape (M,)
+        The intervals' absolute start times, as in the forward simulation.
+    timed : bool
+        Whether the model depends on time: only then are ``ft`` and ``L_t``
+        read, and the stage times differentiated.
 
     Returns
     -------
@@ -105,6 +128,8 @@ def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight,
     bk = np.empty((4, n))
     fx = np.empty((n, n))
     lx = np.empty(n)
+    ft = np.empty(n)
+    t_later = 0.0  # sum of the stage-time adjoints of the intervals after i
     # Element loops rather than matrix products and array expressions: in the
     # compiled kernel (see sqpbmpc.compiled) ``fx.T @ v`` would call BLAS on
     # 3 x 3 matrices and every temporary would cost an allocation.
@@ -116,6 +141,8 @@ def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight,
         fp = np.empty((n, hi - lo))
         lp = np.empty(hi - lo)
         gsum = 0.0
+        t_sum = 0.0  # sum over the interval's stages of tbar
+        t_own = 0.0  # ... of tbar (k + c_j)
         for k in range(K - 1, -1, -1):
             s = i * K + k
             a = lam[s + 1]
@@ -134,8 +161,16 @@ def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight,
                 fp[:] = 0.0
                 lx[:] = 0.0
                 lp[:] = 0.0
-                jac(i, stages[s, j], thi, env, fx, fp, lx, lp)
+                if timed:
+                    ft[:] = 0.0
+                lt = jac(i, t_start[i] + (k + RK4_C[j]) * dt, stages[s, j], thi, env, fx, fp, lx, lp, ft)
                 wl = RK4_B[j] * dt * cost_weight
+                if timed:  # tbar = bk_j . f_t + wl L_t (bk_j is complete: stages j+1.. are done)
+                    tb = wl * lt
+                    for m in range(n):
+                        tb += bk[j, m] * ft[m]
+                    t_sum += tb
+                    t_own += (k + RK4_C[j]) * tb
                 # bX = fx^T bk_j + wl lx;  a_new += bX;  bk_{j-1} += c_j dt bX;  gdt += c_j k_{j-1} . bX
                 kbx = 0.0
                 for m in range(n):
@@ -158,6 +193,9 @@ def rk4_adjoint(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight,
                     anew[m] += node_src[s, m]
             gsum += gdt
         gdur[i] = gsum / K
+        if timed:
+            gdur[i] += t_own / K + t_later
+            t_later += t_sum
     return lam, gth, gdur
 
 
@@ -211,7 +249,7 @@ def backward(sweep, lam_end: np.ndarray, cost_weight: float = 1.0, node_src: np.
     if node_src is None:
         node_src = np.zeros((0, sweep.x0.shape[0]))
     return sweep.model.adjoint(sweep.stages, sweep.kf, sweep.kl, sweep.dur, P.steps_per_interval, sweep.th,
-                               P.layout.offsets, sweep.env_kernel, lam_end, cost_weight, node_src)
+                               P.layout.offsets, sweep.env_kernel, lam_end, cost_weight, node_src, sweep.t_start)
 
 
 def cost_gradient(sweep) -> tuple[np.ndarray, Gradient]:
@@ -231,7 +269,11 @@ def cost_gradient(sweep) -> tuple[np.ndarray, Gradient]:
     off = P.layout.offsets
     thetas = sweep.thetas
     traj = sweep.trajectory
-    lam_end = np.asarray(P.terminal_cost.grad_x(traj.x[-1], sweep.env), dtype=float)
+    psi = P.terminal_cost
+    if getattr(psi, "time_dependent", False):
+        lam_end = np.asarray(psi.grad_x(traj.x[-1], sweep.env, sweep.t0 + P.horizon), dtype=float)
+    else:
+        lam_end = np.asarray(psi.grad_x(traj.x[-1], sweep.env), dtype=float)
     lam, gth, gdur = backward(sweep, lam_end)
     for i, c in enumerate(P.switch_costs):
         g_cur, g_prev = c.grad(thetas[i + 1], thetas[i])

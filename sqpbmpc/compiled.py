@@ -32,11 +32,25 @@ only its nonzero entries, and must write nothing outside the arrays' shapes):
 ``jac(i, x, theta_i, env, fx, fp, lx, lp) -> None``
     writes the four derivatives above into the four arrays.
 
+The in-place form allocates nothing per RK4 stage, which takes about a third
+off a reference problem's forward sweep and half off its adjoint sweep. Both
+reference problems use it.
+
+With ``CompiledModel(..., in_place=True, time=True)`` the functions also take
+the absolute time ``t`` of the stage, and ``jac`` the time derivatives:
+
+``rhs(i, t, x, theta_i, env, f) -> L``
+    writes :math:`f_i(x, \theta_i, t)` into ``f`` and returns :math:`L_i(x, \theta_i, O, t)`;
+``jac(i, t, x, theta_i, env, fx, fp, lx, lp, ft) -> L_t``
+    writes the four derivatives above and :math:`\partial f_i/\partial t`
+    into ``ft`` ``(n,)`` (zero-filled), and returns :math:`\partial L_i/\partial t`.
+
 This is the kernels' own interface (:func:`~sqpbmpc.simulate.rk4_forward`,
-:func:`~sqpbmpc.adjoint.rk4_adjoint`); a returning model is adapted to it by
-copying its new arrays. The in-place form allocates nothing per RK4 stage,
-which takes about a third off a reference problem's forward sweep and half
-off its adjoint sweep. Both reference problems use it.
+:func:`~sqpbmpc.adjoint.rk4_adjoint`). The other forms are adapted to it by
+inlined wrappers (a returning model's arrays are copied, a model without time
+ignores ``t`` and has zero time derivatives, which the adjoint then does not
+compute), so a model written in any of them gives exactly the numbers it gave
+before time was part of the interface.
 
 Both are numba-jitted functions (``numba.njit``; ``error_model="numpy"`` is
 recommended, so that a division by zero gives ``inf``/``nan``, which the
@@ -59,8 +73,11 @@ Compile time
 numba compiles the two kernels once per model, with the model's ``rhs`` and
 ``jac`` inlined (each model has its own two entry points, which take arrays
 only), the first time they are used in a process: about 2 to 5 s for a
-reference problem, nothing is cached on disk. Build a model once and reuse it
-(the reference problems memoize theirs by their numbers). The optimizer's own
+reference problem; for a hand-written model nothing is cached on disk. Build a
+model once and reuse it (the reference problems memoize theirs by their
+numbers). The models that :mod:`sqpbmpc.symbolic` generates are modules of
+their own, entry points included, and numba caches them on disk: a later
+process loads them in a fraction of a second. The optimizer's own
 small loops (projection, BFGS update) are compiled once and cached on disk
 (:class:`~sqpbmpc.jit.small_kernel`).
 """
@@ -123,11 +140,15 @@ class CompiledModel:
     in_place : bool, default False
         Whether ``rhs`` and ``jac`` write their results into given arrays
         (see the module contract).
+    time : bool, default False
+        Whether ``rhs`` and ``jac`` take the absolute time and ``jac`` the
+        time derivatives (the kernels' own form; needs ``in_place``).
 
     Raises
     ------
     ProblemDefinitionError
-        If numba is not installed or ``rhs``/``jac`` are not numba-jitted functions.
+        If numba is not installed, ``rhs``/``jac`` are not numba-jitted
+        functions, or ``time`` is asked for without ``in_place``.
 
     Examples
     --------
@@ -164,9 +185,10 @@ class CompiledModel:
     (array([3., 4.]), 12.5)
     """
 
-    __slots__ = ("_rhs", "_jac", "_empty_env", "_name", "_entries", "_in_place")
+    __slots__ = ("_rhs", "_jac", "_empty_env", "_name", "_entries", "_in_place", "_time")
 
-    def __init__(self, rhs, jac, empty_env=None, name: str | None = None, in_place: bool = False):
+    def __init__(self, rhs, jac, empty_env=None, name: str | None = None, in_place: bool = False,
+                 time: bool = False):
         require_numba()
         from numba.core.dispatcher import Dispatcher
 
@@ -188,6 +210,9 @@ class CompiledModel:
         self._name = name or getattr(getattr(rhs, "py_func", None), "__name__", "compiled model")
         self._entries = None
         self._in_place = bool(in_place)
+        self._time = bool(time)
+        if self._time and not self._in_place:
+            raise ProblemDefinitionError("a compiled model with time=True must be in place (in_place=True)")
 
     @property
     def rhs(self) -> Callable:
@@ -204,24 +229,44 @@ class CompiledModel:
         """Whether ``rhs`` and ``jac`` write into given arrays (the kernels' interface)."""
         return self._in_place
 
-    def rhs_values(self, i: int, x: np.ndarray, theta: np.ndarray, env: np.ndarray) -> tuple[np.ndarray, float]:
-        """``(f, L)`` of interval ``i``, whichever the form of ``rhs`` (new arrays; for checks and tests)."""
+    @property
+    def time(self) -> bool:
+        """Whether ``rhs`` and ``jac`` take the absolute time (see the module contract)."""
+        return self._time
+
+    def rhs_values(self, i: int, x: np.ndarray, theta: np.ndarray, env: np.ndarray,
+                   t: float = 0.0) -> tuple[np.ndarray, float]:
+        """``(f, L)`` of interval ``i`` (at time ``t``), whichever the form of ``rhs`` (new arrays; for checks and tests)."""
         x, theta, env = _c_float(x), _c_float(theta), _c_float(env)
         if not self._in_place:
             f, L = self._rhs(int(i), x, theta, env)
             return np.asarray(f, dtype=float), float(L)
         f = np.zeros(x.shape[0])
+        if self._time:
+            return f, float(self._rhs(int(i), float(t), x, theta, env, f))
         return f, float(self._rhs(int(i), x, theta, env, f))
 
-    def jac_values(self, i: int, x: np.ndarray, theta: np.ndarray, env: np.ndarray) -> tuple:
-        """``(fx, fp, lx, lp)`` of interval ``i``, whichever the form of ``jac`` (new arrays)."""
+    def jac_values(self, i: int, x: np.ndarray, theta: np.ndarray, env: np.ndarray, t: float = 0.0) -> tuple:
+        """``(fx, fp, lx, lp)`` of interval ``i`` (at time ``t``), whichever the form of ``jac`` (new arrays)."""
+        return self._jac_all(i, x, theta, env, t)[:4]
+
+    def time_derivatives(self, i: int, x: np.ndarray, theta: np.ndarray, env: np.ndarray,
+                         t: float = 0.0) -> tuple[np.ndarray, float]:
+        """``(df/dt (n,), dL/dt)`` of interval ``i`` at time ``t`` (zero for a model without time)."""
+        return self._jac_all(i, x, theta, env, t)[4:]
+
+    def _jac_all(self, i, x, theta, env, t):
         x, theta, env = _c_float(x), _c_float(theta), _c_float(env)
-        if not self._in_place:
-            return tuple(np.asarray(a, dtype=float) for a in self._jac(int(i), x, theta, env))
         n, p = x.shape[0], theta.shape[0]
+        if not self._in_place:
+            return tuple(np.asarray(a, dtype=float) for a in self._jac(int(i), x, theta, env)) + (np.zeros(n), 0.0)
         out = (np.zeros((n, n)), np.zeros((n, p)), np.zeros(n), np.zeros(p))
-        self._jac(int(i), x, theta, env, *out)
-        return out
+        if not self._time:
+            self._jac(int(i), x, theta, env, *out)
+            return out + (np.zeros(n), 0.0)
+        ft = np.zeros(n)
+        lt = float(self._jac(int(i), float(t), x, theta, env, *out, ft))
+        return out + (ft, lt)
 
     @property
     def empty_env(self) -> np.ndarray:
@@ -274,31 +319,38 @@ class CompiledModel:
             rhs, jac = self._rhs, self._jac
             if not self._in_place:
                 rhs, jac = _in_place_adapters(rhs, jac)
+            if not self._time:
+                rhs, jac = _timed_adapters(rhs, jac)
+            timed = self._time  # a constant of the compiled adjoint: no time work for a model without time
 
             @numba.njit(**JIT_OPTIONS)
-            def forward(x0, dur, K, th, off, env):
-                return fwd(x0, dur, K, th, off, env, rhs)
+            def forward(x0, dur, K, th, off, env, t_start):
+                return fwd(x0, dur, K, th, off, env, rhs, t_start)
 
             @numba.njit(**JIT_OPTIONS)
-            def adjoint(stages, kf, kl, dur, K, th, off, env, lam_end, cost_weight, node_src):
-                return adj(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight, node_src)
+            def adjoint(stages, kf, kl, dur, K, th, off, env, lam_end, cost_weight, node_src, t_start):
+                return adj(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight, node_src, t_start, timed)
 
             self._entries = (forward, adjoint)
         return self._entries
 
-    def forward(self, x0, dur, K, th, off, env):
+    def forward(self, x0, dur, K, th, off, env, t_start=None):
         """:func:`~sqpbmpc.simulate.rk4_forward`, compiled, with this model's ``rhs``.
 
-        ``env`` must come from :meth:`env_array`.
+        ``env`` must come from :meth:`env_array`; ``t_start`` (the intervals'
+        absolute start times) defaults to those of a horizon starting at 0.
         """
-        return self._entry_points()[0](_c_float(x0), _c_float(dur), int(K), _c_float(th), off, env)
+        dur = _c_float(dur)
+        return self._entry_points()[0](_c_float(x0), dur, int(K), _c_float(th), off, env, _starts(dur, t_start))
 
-    def adjoint(self, stages, kf, kl, dur, K, th, off, env, lam_end, cost_weight=1.0, node_src=None):
+    def adjoint(self, stages, kf, kl, dur, K, th, off, env, lam_end, cost_weight=1.0, node_src=None, t_start=None):
         """:func:`~sqpbmpc.adjoint.rk4_adjoint`, compiled, with this model's ``jac``."""
         if node_src is None:
             node_src = np.zeros((0, stages.shape[2]))
-        return self._entry_points()[1](stages, kf, kl, _c_float(dur), int(K), _c_float(th), off, env,
-                                       _c_float(lam_end), float(cost_weight), _c_float(node_src))
+        dur = _c_float(dur)
+        return self._entry_points()[1](stages, kf, kl, dur, int(K), _c_float(th), off, env,
+                                       _c_float(lam_end), float(cost_weight), _c_float(node_src),
+                                       _starts(dur, t_start))
 
 
 class PythonModel:
@@ -311,6 +363,14 @@ class PythonModel:
     floats, ``math.exp``, ...) is a non-finite simulation like an ``inf``, and
     reported as a :class:`~sqpbmpc.SimulationError` naming the interval.
 
+    An object whose attribute ``time_dependent`` is true takes the absolute
+    time as a last argument: a behavior ``dynamics(x, theta, t)``,
+    ``jac_x(x, theta, t)``, ``jac_params(x, theta, t)`` and
+    ``jac_t(x, theta, t)`` (:math:`\\partial f/\\partial t`), a running cost
+    ``fun(x, theta, env, t)``, ``grad_x``, ``grad_params`` and ``grad_t`` alike
+    (the symbolic objects of :mod:`sqpbmpc.symbolic` are such objects);
+    the others are called as before.
+
     Parameters
     ----------
     behaviors : sequence of Behavior
@@ -319,44 +379,70 @@ class PythonModel:
         One per interval.
     """
 
-    __slots__ = ("_behaviors", "_running")
+    __slots__ = ("_behaviors", "_running", "_tb", "_tc", "_timed")
 
     def __init__(self, behaviors, running_costs):
         self._behaviors = tuple(behaviors)
         self._running = tuple(running_costs)
+        self._tb = tuple(bool(getattr(b, "time_dependent", False)) for b in self._behaviors)
+        self._tc = tuple(bool(getattr(c, "time_dependent", False)) for c in self._running)
+        self._timed = any(self._tb) or any(self._tc)
 
-    def rhs(self, i, x, th, env, f_out):
-        """Write :math:`f_i(x, \\theta_i)` into ``f_out`` and return :math:`L_i(x, \\theta_i, O)`."""
-        try:
-            f_out[:] = self._behaviors[i].dynamics(x, th)
-            return float(self._running[i].fun(x, th, env))
-        except ArithmeticError as exc:
-            raise SimulationError(f"interval {i} ({self._behaviors[i].name}) raised {exc!r}", interval=i) from exc
+    @property
+    def time(self) -> bool:
+        """Whether some behavior or running cost depends on time."""
+        return self._timed
 
-    def jac(self, i, x, th, env, fx, fp, lx, lp):
-        """Write :math:`f_x, f_\\theta, L_x, L_\\theta` of interval ``i`` into the given arrays."""
-        b = self._behaviors[i]
-        c = self._running[i]
+    def rhs(self, i, t, x, th, env, f_out):
+        """Write :math:`f_i(x, \\theta_i, t)` into ``f_out`` and return :math:`L_i(x, \\theta_i, O, t)`."""
+        b, c = self._behaviors[i], self._running[i]
         try:
-            fx[:] = b.jac_x(x, th)
-            fp[:] = b.jac_params(x, th)
-            lx[:] = c.grad_x(x, th, env)
-            lp[:] = c.grad_params(x, th, env)
+            f_out[:] = b.dynamics(x, th, t) if self._tb[i] else b.dynamics(x, th)
+            return float(c.fun(x, th, env, t) if self._tc[i] else c.fun(x, th, env))
         except ArithmeticError as exc:
             raise SimulationError(f"interval {i} ({b.name}) raised {exc!r}", interval=i) from exc
 
-    def forward(self, x0, dur, K, th, off, env):
+    def jac(self, i, t, x, th, env, fx, fp, lx, lp, ft):
+        """Write :math:`f_x, f_\\theta, L_x, L_\\theta, f_t` of interval ``i`` into the given arrays; return :math:`L_t`."""
+        b = self._behaviors[i]
+        c = self._running[i]
+        try:
+            if self._tb[i]:
+                fx[:] = b.jac_x(x, th, t)
+                fp[:] = b.jac_params(x, th, t)
+                ft[:] = b.jac_t(x, th, t)
+            else:
+                fx[:] = b.jac_x(x, th)
+                fp[:] = b.jac_params(x, th)
+            if self._tc[i]:
+                lx[:] = c.grad_x(x, th, env, t)
+                lp[:] = c.grad_params(x, th, env, t)
+                return float(c.grad_t(x, th, env, t))
+            lx[:] = c.grad_x(x, th, env)
+            lp[:] = c.grad_params(x, th, env)
+            return 0.0
+        except ArithmeticError as exc:
+            raise SimulationError(f"interval {i} ({b.name}) raised {exc!r}", interval=i) from exc
+
+    def forward(self, x0, dur, K, th, off, env, t_start=None):
         """:func:`~sqpbmpc.simulate.rk4_forward` with :meth:`rhs` (floating-point warnings silenced)."""
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            return rk4_forward(x0, dur, K, th, off, env, self.rhs)
+            return rk4_forward(x0, dur, K, th, off, env, self.rhs, _starts(dur, t_start))
 
-    def adjoint(self, stages, kf, kl, dur, K, th, off, env, lam_end, cost_weight=1.0, node_src=None):
+    def adjoint(self, stages, kf, kl, dur, K, th, off, env, lam_end, cost_weight=1.0, node_src=None, t_start=None):
         """:func:`~sqpbmpc.adjoint.rk4_adjoint` with :meth:`jac`."""
         if node_src is None:
             node_src = np.zeros((0, stages.shape[2]))
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             return rk4_adjoint(stages, kf, kl, dur, K, th, off, env, self.jac, lam_end, float(cost_weight),
-                               node_src)
+                               node_src, _starts(dur, t_start), self._timed)
+
+
+def _starts(dur, t_start) -> np.ndarray:
+    """The intervals' absolute start times: ``t_start`` as a float array, or those of a horizon from 0."""
+    if t_start is None:
+        return np.concatenate(([0.0], np.cumsum(dur)[:-1])) if len(dur) else np.zeros(0)
+    return _c_float(t_start)
 
 
 def _in_place_adapters(rhs, jac):
@@ -380,6 +466,22 @@ def _in_place_adapters(rhs, jac):
     return rhs_in_place, jac_in_place
 
 
+def _timed_adapters(rhs, jac):
+    """The kernels' timed interface for an in-place model without time (``t`` ignored, ``L_t = 0``)."""
+    numba = require_numba()
+
+    @numba.njit(inline="always", **JIT_OPTIONS)
+    def rhs_timed(i, t, x, th, env, f_out):
+        return rhs(i, x, th, env, f_out)
+
+    @numba.njit(inline="always", **JIT_OPTIONS)
+    def jac_timed(i, t, x, th, env, fx, fp, lx, lp, ft):
+        jac(i, x, th, env, fx, fp, lx, lp)
+        return 0.0
+
+    return rhs_timed, jac_timed
+
+
 def _probe_theta(lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
     """A generic parameter inside the bounds: 3/8 of the way up where both are finite, else 0.5 clipped."""
     both = np.isfinite(lb) & np.isfinite(ub)
@@ -395,7 +497,8 @@ def check_model(model: CompiledModel, problem, x: np.ndarray, rtol: float = 1e-8
     the state ``x`` and a generic parameter inside the bounds, on the
     environment :attr:`~CompiledModel.empty_env`, it compares ``rhs`` with the
     behavior's dynamics and the running cost, and ``jac`` with their
-    Jacobians.
+    Jacobians; for a model with time, at the time ``t = 0.3`` (a generic time,
+    where a wrong sine or cosine of it shows), with its time derivatives too.
 
     Raises
     ------
@@ -408,29 +511,35 @@ def check_model(model: CompiledModel, problem, x: np.ndarray, rtol: float = 1e-8
     env = np.zeros(model.empty_env.shape)
     xc = _c_float(x)
     off = problem.layout.offsets
+    t = 0.3 if model.time else 0.0
     for i, (b, c) in enumerate(zip(problem.behaviors, problem.running_costs)):
         th = _probe_theta(problem.params_lower[off[i] : off[i + 1]], problem.params_upper[off[i] : off[i + 1]])
         p = th.shape[0]
         try:
-            f, L = model.rhs_values(i, xc.copy(), th.copy(), env)
-            fx, fp, lx, lp = model.jac_values(i, xc.copy(), th.copy(), env)
+            f, L = model.rhs_values(i, xc.copy(), th.copy(), env, t)
+            fx, fp, lx, lp, ft, lt = model._jac_all(i, xc.copy(), th.copy(), env, t)
         except Exception as exc:  # numba typing errors and the model's own exceptions
             raise ProblemDefinitionError(f"compiled model {model.name!r} failed on interval {i}: {exc}") from exc
-        got = {"f": f, "L": L, "df/dx": fx, "df/dtheta": fp, "dL/dx": lx, "dL/dtheta": lp}
-        shapes = {"f": (n,), "L": (), "df/dx": (n, n), "df/dtheta": (n, p), "dL/dx": (n,), "dL/dtheta": (p,)}
+        got = {"f": f, "L": L, "df/dx": fx, "df/dtheta": fp, "dL/dx": lx, "dL/dtheta": lp, "df/dt": ft, "dL/dt": lt}
+        shapes = {"f": (n,), "L": (), "df/dx": (n, n), "df/dtheta": (n, p), "dL/dx": (n,), "dL/dtheta": (p,),
+                  "df/dt": (n,), "dL/dt": ()}
         for key, shape in shapes.items():
             if np.shape(got[key]) != shape:
                 raise ProblemDefinitionError(
                     f"compiled model {model.name!r} returned {key} of shape {np.shape(got[key])} on interval {i}; "
                     f"expected {shape}"
                 )
+        bt = (t,) if getattr(b, "time_dependent", False) else ()
+        ct = (t,) if getattr(c, "time_dependent", False) else ()
         want = {
-            "f": (b.dynamics(x, th), False),
-            "L": (c.fun(x, th, env), False),
-            "df/dx": (b.jac_x(x, th), not b.jac_x_supplied),
-            "df/dtheta": (b.jac_params(x, th), not b.jac_params_supplied),
-            "dL/dx": (c.grad_x(x, th, env), not c.grad_x_supplied),
-            "dL/dtheta": (c.grad_params(x, th, env), not c.grad_params_supplied),
+            "f": (b.dynamics(x, th, *bt), False),
+            "L": (c.fun(x, th, env, *ct), False),
+            "df/dx": (b.jac_x(x, th, *bt), not b.jac_x_supplied),
+            "df/dtheta": (b.jac_params(x, th, *bt), not b.jac_params_supplied),
+            "dL/dx": (c.grad_x(x, th, env, *ct), not c.grad_x_supplied),
+            "dL/dtheta": (c.grad_params(x, th, env, *ct), not c.grad_params_supplied),
+            "df/dt": (b.jac_t(x, th, t) if bt else np.zeros(n), False),
+            "dL/dt": (c.grad_t(x, th, env, t) if ct else 0.0, False),
         }
         for key, (ref, by_fd) in want.items():
             ref = np.asarray(ref, dtype=float)
@@ -439,5 +548,5 @@ def check_model(model: CompiledModel, problem, x: np.ndarray, rtol: float = 1e-8
             if not err <= tol:
                 raise ProblemDefinitionError(
                     f"compiled model {model.name!r} disagrees with the problem's {key} on interval {i} "
-                    f"by {err:.3g} at x = {x}, theta = {th}"
+                    f"by {err:.3g} at x = {x}, theta = {th}" + (f", t = {t}" if model.time else "")
                 )

@@ -7,7 +7,9 @@ relative decision vector :math:`z = (\theta, \tau - t_0)`:
    switch times, by the problem's compiled model when it has one and the
    environment is an array (:meth:`CompiledModel.env_array
    <sqpbmpc.compiled.CompiledModel.env_array>`), else by its Python model;
-   the switch and terminal costs always come from the Python objects;
+   the switch and terminal costs always come from the Python objects (a
+   terminal cost that depends on time, ``time_dependent``, is evaluated at
+   :math:`t_0 + \Delta`);
 2. if asked, or later through :meth:`Evaluation.with_gradient`, the backward
    sweep of :mod:`sqpbmpc.adjoint` over the same stored simulation, which
    gives :math:`\nabla_z J` at the price of about one more simulation.
@@ -129,7 +131,8 @@ def evaluate(problem, x0: np.ndarray, t0: float, z: np.ndarray, env: Any = None,
     model = compiled if env_k is not None else problem.python_model
     if env_k is None:
         env_k = env
-    xs, stages, kf, kl, lint, bad = model.forward(x0, dur, K, th, off, env_k)
+    starts = t0 + edges[:-1]  # the absolute start of each interval, for models that depend on time
+    xs, stages, kf, kl, lint, bad = model.forward(x0, dur, K, th, off, env_k, starts)
     behaviors = problem.behaviors
     if bad >= 0:
         i, k = divmod(bad, K)
@@ -142,7 +145,11 @@ def evaluate(problem, x0: np.ndarray, t0: float, z: np.ndarray, env: Any = None,
         )
     thetas = [th[off[i] : off[i + 1]] for i in range(lay.n_intervals)]
     phi = sum(float(c.fun(thetas[i + 1], thetas[i])) for i, c in enumerate(problem.switch_costs))
-    psi = float(problem.terminal_cost.fun(xs[-1], env))
+    terminal = problem.terminal_cost
+    if getattr(terminal, "time_dependent", False):
+        psi = float(terminal.fun(xs[-1], env, t0 + H))
+    else:
+        psi = float(terminal.fun(xs[-1], env))
     if not (math.isfinite(phi) and math.isfinite(psi)):
         raise SimulationError(
             f"the {'switch' if not math.isfinite(phi) else 'terminal'} cost is not finite",
@@ -155,6 +162,6 @@ def evaluate(problem, x0: np.ndarray, t0: float, z: np.ndarray, env: Any = None,
         return t0 + np.append(np.repeat(edges[:-1], K) + np.repeat(dur, K) * grid_k / K, edges[-1])
 
     traj = Trajectory(times, xs, grid_interval.copy(), lint, phi, psi)
-    sweep = ForwardSweep(problem, model, env, env_k, x0, th, thetas, dur, stages, kf, kl, traj)
+    sweep = ForwardSweep(problem, model, env, env_k, x0, th, thetas, dur, stages, kf, kl, traj, t0, starts)
     ev = Evaluation(traj.cost, None, traj, None, time.perf_counter() - t_start, 0.0, sweep)
     return ev.with_gradient() if gradient else ev

@@ -19,10 +19,21 @@ scheme on the augmented state :math:`(x, q)`, :math:`\dot q = L_i(x, \theta_i)`:
 with :math:`c = (0, \tfrac12, \tfrac12, 1)` and
 :math:`b = (\tfrac16, \tfrac13, \tfrac13, \tfrac16)`.
 
+Each stage is evaluated at its absolute time
+
+.. math::
+
+    t_{k,j} = t_0 + e_i + (k + c_j)\, \delta_i, \qquad e_i = \sum_{l < i} h_l,
+
+so that dynamics and costs may depend on :math:`t` (a reference to track);
+the adjoint (:mod:`sqpbmpc.adjoint`) differentiates through these times.
+
 The kernel below is plain loops over preallocated arrays calling one narrow
-interface, ``rhs(i, x, theta_i, env, f_out) -> L_i``, which writes
-:math:`f_i` into the (zero-filled) stage slot ``f_out``, so the same source runs in
-the interpreter or compiled, and allocates nothing per stage.
+interface, ``rhs(i, t, x, theta_i, env, f_out) -> L_i``, which writes
+:math:`f_i` at time ``t`` into the (zero-filled) stage slot ``f_out``, so the
+same source runs in the interpreter or compiled, and allocates nothing per
+stage. (Models written without time are adapted to it by
+:mod:`sqpbmpc.compiled`.)
 """
 
 from __future__ import annotations
@@ -59,7 +70,7 @@ def rk4_step(f, x, h):
     return x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
-def rk4_forward(x0, dur, K, th, off, env, rhs):
+def rk4_forward(x0, dur, K, th, off, env, rhs, t_start):
     """Integrate the augmented system over all intervals and keep what the adjoint needs.
 
     Parameters
@@ -77,10 +88,13 @@ def rk4_forward(x0, dur, K, th, off, env, rhs):
     env : object
         Environment data handed to ``rhs``.
     rhs : callable
-        ``rhs(i, x, theta_i, env, f_out) -> L``: writes :math:`f_i(x, \\theta_i)`
+        ``rhs(i, t, x, theta_i, env, f_out) -> L``: writes :math:`f_i(x, \\theta_i, t)`
         into ``f_out`` (shape ``(n,)``, zero-filled on entry) and returns
-        :math:`L_i`; it must not modify its other arguments (``x`` is a view of
-        ``stages``).
+        :math:`L_i(x, \\theta_i, O, t)`; it must not modify its other arguments
+        (``x`` is a view of ``stages``).
+    t_start : ndarray, shape (M,)
+        Absolute start time :math:`t_0 + e_i` of each interval; stage ``j``
+        of step ``k`` runs at ``t_start[i] + (k + c_j) h_i / K``.
 
     Returns
     -------
@@ -112,6 +126,7 @@ def rk4_forward(x0, dur, K, th, off, env, rhs):
     # cost an allocation in the compiled kernel (see sqpbmpc.compiled).
     for i in range(M):
         dt = dur[i] / K
+        ti = t_start[i]
         thi = th[off[i] : off[i + 1]]
         for k in range(K):
             s = i * K + k
@@ -124,7 +139,7 @@ def rk4_forward(x0, dur, K, th, off, env, rhs):
                 fj = kf[s, j]
                 for m in range(n):
                     fj[m] = 0.0
-                lj = rhs(i, xj, thi, env, fj)
+                lj = rhs(i, ti + (k + RK4_C[j]) * dt, xj, thi, env, fj)
                 kl[s, j] = lj
                 qinc += RK4_B[j] * lj
             xnew = xs[s + 1]  # x_{k+1} = x_k + dt sum_j b_j k_j
@@ -225,6 +240,10 @@ class ForwardSweep:
         The stage states, derivatives and running costs of :func:`rk4_forward`.
     trajectory : Trajectory
         The simulated plan.
+    t0 : float
+        Start of the horizon.
+    t_start : ndarray, shape (N + 1,)
+        Absolute start time of each interval, as the simulation used it.
     """
 
     problem: Any
@@ -239,3 +258,5 @@ class ForwardSweep:
     kf: np.ndarray
     kl: np.ndarray
     trajectory: Trajectory
+    t0: float = 0.0
+    t_start: np.ndarray | None = None

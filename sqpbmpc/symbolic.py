@@ -44,6 +44,18 @@ Symbols are renamed to canonical ones (``_x0, _x1, ...`` for the state, ``_p0, .
 for the parameters) declared real, so that :math:`\frac{d}{dx}|x| = \operatorname{sign} x`
 and two models that differ only in their symbols' names are one model.
 
+Absolute time
+-------------
+Dynamics and running and terminal costs may hold the absolute time
+:data:`t` (a reference to track, ``(y - sp.sin(symbolic.t))**2``): the
+kernels evaluate every RK4 stage at its own time, and the adjoint sweep
+differentiates through those times, which move with the switch times
+(:mod:`sqpbmpc.adjoint`), so the gradient stays exact. The plain functions
+take it as a last argument, ``t=0.0`` by default (``dynamics(x, theta, t)``,
+``fun(x, theta, env, t)``; ``jac_t`` and ``grad_t`` are the time
+derivatives), and such objects say ``time_dependent``; a terminal cost is
+evaluated at the end of the horizon :math:`t_0 + \Delta`.
+
 Environment data
 ----------------
 A running or terminal cost may depend on the environment :math:`O(t_0)`, an
@@ -334,8 +346,8 @@ class _Spec:
             raise ProblemDefinitionError(f"{what}: env_sum rows of different widths {sorted(widths)}; the "
                                          "environment is one array")
         timed = any(e.has(_T) for e in canon)
-        if timed:
-            raise ProblemDefinitionError(f"{what}: the time t is not supported yet")
+        if timed and kind == "switch":
+            raise ProblemDefinitionError(f"{what}: a switch cost cannot depend on the time t")
         self.kind = kind
         self.n = len(state)
         self.p = len(params)
@@ -351,12 +363,10 @@ class _Spec:
             X, P, Q = _canonical("x", self.n), _canonical("p", self.p), _canonical("q", self.p)
             e = sp.Matrix(self.exprs)
             d = {"value": e}
-            if self.kind == "behavior":
+            if self.kind in ("behavior", "running"):
                 d["dx"] = _diff(e, X)
                 d["dp"] = _diff(e, P)
-            elif self.kind == "running":
-                d["dx"] = _diff(e, X)
-                d["dp"] = _diff(e, P)
+                d["dt"] = _diff(e, [_T])
             elif self.kind == "terminal":
                 d["dx"] = _diff(e, X)
             else:
@@ -547,16 +557,19 @@ def _plain_source(spec: _Spec) -> str:
     envs = [f"env = _rows(env, {spec.width})"] if spec.width else []
     L = []
     if spec.kind == "behavior":
-        L += _plain_function("value", "x, th", xs + ths, (n,), _entries("out", d["value"], True))
-        L += _plain_function("dx", "x, th", xs + ths, (n, n), _entries("out", d["dx"], False))
-        L += _plain_function("dp", "x, th", xs + ths, (n, p), _entries("out", d["dp"], False))
+        L += _plain_function("value", "x, th, t=0.0", xs + ths, (n,), _entries("out", d["value"], True))
+        L += _plain_function("dx", "x, th, t=0.0", xs + ths, (n, n), _entries("out", d["dx"], False))
+        L += _plain_function("dp", "x, th, t=0.0", xs + ths, (n, p), _entries("out", d["dp"], False))
+        L += _plain_function("dt", "x, th, t=0.0", xs + ths, (n,), _entries("out", d["dt"], True))
     elif spec.kind == "running":
-        L += _plain_function("value", "x, th, env", xs + ths + envs, None, [], d["value"][0])
-        L += _plain_function("dx", "x, th, env", xs + ths + envs, (n,), _entries("out", d["dx"], True))
-        L += _plain_function("dp", "x, th, env", xs + ths + envs, (p,), _entries("out", d["dp"], True))
+        args = "x, th, env=None, t=0.0"
+        L += _plain_function("value", args, xs + ths + envs, None, [], d["value"][0])
+        L += _plain_function("dx", args, xs + ths + envs, (n,), _entries("out", d["dx"], True))
+        L += _plain_function("dp", args, xs + ths + envs, (p,), _entries("out", d["dp"], True))
+        L += _plain_function("dt", args, xs + ths + envs, None, [], d["dt"][0])
     elif spec.kind == "terminal":
-        L += _plain_function("value", "x, env", xs + envs, None, [], d["value"][0])
-        L += _plain_function("dx", "x, env", xs + envs, (n,), _entries("out", d["dx"], True))
+        L += _plain_function("value", "x, env=None, t=0.0", xs + envs, None, [], d["value"][0])
+        L += _plain_function("dx", "x, env=None, t=0.0", xs + envs, (n,), _entries("out", d["dx"], True))
     else:
         thp = [f"thp = _vec(thp, {p}, 'theta_prev')"]
         L += _plain_function("value", "th, thp", ths + thp, None, [], d["value"][0])
@@ -808,6 +821,27 @@ class SymbolicBehavior(Behavior):
     def _fp(self, x, theta):
         return self._plain.dp(x, theta)
 
+    def dynamics(self, x, theta, t: float = 0.0) -> np.ndarray:
+        """:math:`f(x, \\theta, t)` (``t`` matters only if :attr:`time_dependent`)."""
+        return self._plain.value(x, theta, t)
+
+    def jac_x(self, x, theta, t: float = 0.0) -> np.ndarray:
+        """:math:`\\partial f/\\partial x`, exact."""
+        return self._plain.dx(x, theta, t)
+
+    def jac_params(self, x, theta, t: float = 0.0) -> np.ndarray:
+        """:math:`\\partial f/\\partial \\theta`, exact."""
+        return self._plain.dp(x, theta, t)
+
+    def jac_t(self, x, theta, t: float = 0.0) -> np.ndarray:
+        """:math:`\\partial f/\\partial t`, exact (zero for a behavior without time)."""
+        return self._plain.dt(x, theta, t)
+
+    @property
+    def time_dependent(self) -> bool:
+        """Whether the dynamics hold the time :data:`t` (then the kernels pass each stage's time)."""
+        return self._spec.timed
+
     @property
     def n_state(self) -> int:
         """The state dimension :math:`n`."""
@@ -844,14 +878,31 @@ class SymbolicRunningCost(RunningCost):
         self._expr = sp.sympify(expr)
         super().__init__(self._L, self._Lx, self._Lp)
 
-    def _L(self, x, theta, env=None):
-        return self._plain.value(x, theta, env)
+    def _L(self, x, theta, env=None, t=0.0):
+        return self._plain.value(x, theta, env, t)
 
-    def _Lx(self, x, theta, env=None):
-        return self._plain.dx(x, theta, env)
+    def _Lx(self, x, theta, env=None, t=0.0):
+        return self._plain.dx(x, theta, env, t)
 
-    def _Lp(self, x, theta, env=None):
-        return self._plain.dp(x, theta, env)
+    def _Lp(self, x, theta, env=None, t=0.0):
+        return self._plain.dp(x, theta, env, t)
+
+    def grad_x(self, x, theta, env=None, t: float = 0.0) -> np.ndarray:
+        """:math:`\\partial L/\\partial x`, exact (``fun(x, theta, env, t)`` is the cost itself)."""
+        return self._plain.dx(x, theta, env, t)
+
+    def grad_params(self, x, theta, env=None, t: float = 0.0) -> np.ndarray:
+        """:math:`\\partial L/\\partial \\theta`, exact."""
+        return self._plain.dp(x, theta, env, t)
+
+    def grad_t(self, x, theta, env=None, t: float = 0.0) -> float:
+        """:math:`\\partial L/\\partial t`, exact (zero for a cost without time)."""
+        return self._plain.dt(x, theta, env, t)
+
+    @property
+    def time_dependent(self) -> bool:
+        """Whether the cost holds the time :data:`t`."""
+        return self._spec.timed
 
     @property
     def expression(self) -> sp.Expr:
@@ -879,11 +930,20 @@ class SymbolicTerminalCost(TerminalCost):
         self._expr = sp.sympify(expr)
         super().__init__(self._psi, self._psix)
 
-    def _psi(self, x, env=None):
-        return self._plain.value(x, env)
+    def _psi(self, x, env=None, t=0.0):
+        return self._plain.value(x, env, t)
 
-    def _psix(self, x, env=None):
-        return self._plain.dx(x, env)
+    def _psix(self, x, env=None, t=0.0):
+        return self._plain.dx(x, env, t)
+
+    def grad_x(self, x, env=None, t: float = 0.0) -> np.ndarray:
+        """:math:`\\partial \\Psi/\\partial x`, exact (at the end of the horizon ``t`` when it holds the time)."""
+        return self._plain.dx(x, env, t)
+
+    @property
+    def time_dependent(self) -> bool:
+        """Whether the cost holds the time :data:`t` (then it is evaluated at :math:`t_0 + \\Delta`)."""
+        return self._spec.timed
 
     @property
     def expression(self) -> sp.Expr:
@@ -995,19 +1055,20 @@ def _kernel_source(pairs, cases, cache: bool) -> str:
     :meth:`CompiledModel._entry_points <sqpbmpc.CompiledModel>` makes them,
     but in this file, so that numba's cache keeps them too.
     """
+    timed = any(b.timed or r.timed for b, r in pairs)
     lines = ["# sqpbmpc symbolic compiled model", "import numba", "import numpy",
              "from sqpbmpc.compiled import _kernels", "",
              f"_jit = numba.njit(cache={cache}, nogil=True, error_model='numpy')", f"_CASE = {tuple(cases)!r}",
              "_fwd, _adj = _kernels()", ""]
     for c, (b, r) in enumerate(pairs):
         db, dr = b.derivatives(), r.derivatives()
-        lines += ["@_jit", f"def _rhs_{c}(x, th, env, f):"]
+        lines += ["@_jit", f"def _rhs_{c}(t, x, th, env, f):"]
         lines += _body(_entries("f", db["value"], True), dr["value"][0], scalar=True)
-        lines += ["", "@_jit", f"def _jac_{c}(x, th, env, fx, fp, lx, lp):"]
+        lines += ["", "@_jit", f"def _jac_{c}(t, x, th, env, fx, fp, lx, lp, ft):"]
         outs = (_entries("fx", db["dx"], False) + _entries("fp", db["dp"], False)
-                + _entries("lx", dr["dx"], True) + _entries("lp", dr["dp"], True))
-        lines += _body(outs, None, scalar=True) + ["    return", ""]
-    for fname, args in (("rhs", "x, th, env, f"), ("jac", "x, th, env, fx, fp, lx, lp")):
+                + _entries("lx", dr["dx"], True) + _entries("lp", dr["dp"], True) + _entries("ft", db["dt"], True))
+        lines += _body(outs, dr["dt"][0], scalar=True) + [""]
+    for fname, args in (("rhs", "t, x, th, env, f"), ("jac", "t, x, th, env, fx, fp, lx, lp, ft")):
         lines += ["@_jit", f"def {fname}(i, {args}):"]
         if len(pairs) == 1:
             lines.append(f"    return _{fname}_0({args})")
@@ -1017,9 +1078,11 @@ def _kernel_source(pairs, cases, cache: bool) -> str:
                 lines += [f"    if c == {c}:", f"        return _{fname}_{c}({args})"]
             lines.append(f"    return _{fname}_{len(pairs) - 1}({args})")
         lines.append("")
-    lines += ["@_jit", "def forward(x0, dur, K, th, off, env):", "    return _fwd(x0, dur, K, th, off, env, rhs)", "",
-              "@_jit", "def adjoint(stages, kf, kl, dur, K, th, off, env, lam_end, cost_weight, node_src):",
-              "    return _adj(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight, node_src)", ""]
+    lines += ["@_jit", "def forward(x0, dur, K, th, off, env, t_start):",
+              "    return _fwd(x0, dur, K, th, off, env, rhs, t_start)", "",
+              "@_jit", "def adjoint(stages, kf, kl, dur, K, th, off, env, lam_end, cost_weight, node_src, t_start):",
+              "    return _adj(stages, kf, kl, dur, K, th, off, env, jac, lam_end, cost_weight, node_src, t_start, "
+              f"{timed})", ""]
     return "\n".join(lines)
 
 
@@ -1029,7 +1092,7 @@ class _SymbolicModel(CompiledModel):
     __slots__ = ("_module",)
 
     def __init__(self, module, empty_env, name):
-        super().__init__(module.rhs, module.jac, empty_env=empty_env, name=name, in_place=True)
+        super().__init__(module.rhs, module.jac, empty_env=empty_env, name=name, in_place=True, time=True)
         self._module = module
 
     def _entry_points(self):
@@ -1042,10 +1105,14 @@ _COMPILED: dict[str, CompiledModel] = {}
 def compiled_model(behaviors: Sequence[SymbolicBehavior], running_costs, name: str | None = None) -> CompiledModel:
     r"""The compiled in-place model (:mod:`sqpbmpc.compiled`) of a string of symbolic behaviors and costs.
 
-    The generated ``rhs(i, x, theta_i, env, f) -> L_i`` and
-    ``jac(i, x, theta_i, env, fx, fp, lx, lp)`` dispatch on the interval index
+    The generated ``rhs(i, t, x, theta_i, env, f) -> L_i`` and
+    ``jac(i, t, x, theta_i, env, fx, fp, lx, lp, ft) -> dL_i/dt`` (the timed
+    in-place form of :mod:`sqpbmpc.compiled`) dispatch on the interval index
     ``i`` to the functions of interval ``i``'s behavior and running cost (one
-    pair of functions per distinct pair, CSE'd together).
+    pair of functions per distinct pair, CSE'd together). The model's
+    simulation and adjoint entry points are generated with them, and all are
+    cached on disk (see the module docs); the adjoint differentiates through
+    the stages' times only if some part holds :data:`t`.
 
     Parameters
     ----------
@@ -1078,6 +1145,8 @@ def compiled_model(behaviors: Sequence[SymbolicBehavior], running_costs, name: s
     >>> model = compiled_model([go, go], running_cost([x], [v], x ** 2 + v ** 2))
     >>> model.rhs_values(1, [2.0], [3.0], model.empty_env)
     (array([3.]), 13.0)
+    >>> model.time
+    True
     """
     behaviors = tuple(behaviors)
     if isinstance(running_costs, RunningCost):

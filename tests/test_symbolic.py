@@ -378,3 +378,131 @@ def test_warm_cache_makes_build_and_first_solve_at_least_3x_faster(tmp_path):
     assert warm["cache"]["loaded"] == 4 and cold["cache"]["built"] == 4
     assert warm["fun"] == cold["fun"]
     assert warm["seconds"] * 3 <= cold["seconds"], (cold["seconds"], warm["seconds"])
+
+
+# ------------------------------------------------------------------ absolute time
+T = symbolic.t
+
+
+def _timed_string():
+    """Dynamics and costs that depend on the absolute time: a drifting arc tracking y = sin t."""
+    drift = symbolic.behavior(STATE, [v, w], [v * sp.cos(h) + sp.Rational(3, 10) * sp.cos(2 * T), v * sp.sin(h),
+                                              w + sp.exp(-T) * x / 4], name="drifting arc")
+    arc = _arc()
+    L = symbolic.running_cost(STATE, [v, w], (v - 1) ** 2 + w ** 2 / 2 + 3 * (y - sp.sin(T)) ** 2)
+    L2 = symbolic.running_cost(STATE, [v, w], (v - 1) ** 2 + (x - T) ** 2 / 4 + w ** 2)
+    phi = symbolic.terminal_cost(STATE, 10 * (x - 5) ** 2 + (y - sp.sin(T)) ** 2)
+    return [drift, arc, drift], [L, L2, L], phi
+
+
+def test_the_target_example_of_the_issue(rng):
+    arc = symbolic.behavior([x, y, h], [v, w], [v * sp.cos(h), v * sp.sin(h), w], name="arc")
+    L = symbolic.running_cost([x, y, h], [v, w], (v - 1) ** 2 + w ** 2 / 2 + (y - sp.sin(symbolic.t)) ** 2)
+    phi = symbolic.terminal_cost([x, y, h], 10 * (x - 5) ** 2)
+    P = SwitchedProblem([arc, arc, arc], running_cost=L, terminal_cost=phi, horizon=3.0,
+                        params_lower=[0.0, -2.0], params_upper=[2.0, 2.0],
+                        compiled=symbolic.compiled_model([arc, arc, arc], L))
+    assert L.time_dependent and not arc.time_dependent and not phi.time_dependent
+    J, g = P.gradient([0.0, 0.0, 0.0], 1.0, [[1.0, 0.0]] * 3, [2.0, 3.0])
+    assert np.isfinite(J) and all(np.isfinite(gi).all() for gi in g.theta) and np.isfinite(g.tau).all()
+    # The cost integrates (y - sin t)^2 at the absolute time: a later start tracks another stretch.
+    assert P.cost([0.0, 0.0, 0.0], 1.0, [[1.0, 0.0]] * 3, [2.0, 3.0]) != \
+        P.cost([0.0, 0.0, 0.0], 2.0, [[1.0, 0.0]] * 3, [3.0, 4.0])
+
+
+def test_time_derivatives_compiled_equal_plain_and_finite_differences(rng):
+    behs, costs, _ = _timed_string()
+    model = symbolic.compiled_model(behs, costs)
+    assert model.time
+    for xx, th, env in _points(rng, 6):
+        tt = rng.uniform(-3, 3)
+        for i, (b, c) in enumerate(zip(behs, costs)):
+            f, L = model.rhs_values(i, xx, th, env, tt)
+            fx, fp, lx, lp = model.jac_values(i, xx, th, env, tt)
+            ft, lt = model.time_derivatives(i, xx, th, env, tt)
+            np.testing.assert_allclose(f, b.dynamics(xx, th, tt), rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(fx, b.jac_x(xx, th, tt), rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(fp, b.jac_params(xx, th, tt), rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(lx, c.grad_x(xx, th, env, tt), rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(lp, c.grad_params(xx, th, env, tt), rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(ft, b.jac_t(xx, th, tt), rtol=1e-12, atol=1e-12)
+            assert L == pytest.approx(c.fun(xx, th, env, tt), rel=1e-12)
+            assert lt == pytest.approx(c.grad_t(xx, th, env, tt), rel=1e-12, abs=1e-12)
+            e = 1e-6
+            np.testing.assert_allclose(ft, (b.dynamics(xx, th, tt + e) - b.dynamics(xx, th, tt - e)) / (2 * e),
+                                       rtol=1e-6, atol=1e-7)
+            assert lt == pytest.approx((c.fun(xx, th, env, tt + e) - c.fun(xx, th, env, tt - e)) / (2 * e),
+                                       rel=1e-6, abs=1e-6)
+
+
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "plain"])
+def test_time_dependent_gradient_matches_finite_differences(compiled, rng):
+    """With time in the dynamics and the costs, the gradient over parameters and switch times is exact."""
+    behs, costs, phi = _timed_string()
+    P = SwitchedProblem(behs, costs, phi, 3.0, steps_per_interval=20,
+                        compiled=symbolic.compiled_model(behs, costs) if compiled else None)
+    x0 = np.array([0.0, 0.2, 0.1])
+    for t0 in (0.0, 0.7, -2.3):
+        theta, tau = _plan(P, rng)
+        tau = t0 + tau
+        J, g = P.gradient(x0, t0, theta, tau)
+        grad = np.concatenate(g.theta + [g.tau])
+        z = np.concatenate((P.layout.pack_theta(theta), tau - t0))
+        fd = central_fd(lambda q: P.evaluate(x0, t0, q).fun, z, h=1e-5)
+        assert np.max(np.abs(grad - fd)) <= 1e-6 * max(1.0, np.abs(fd).max()), (grad, fd)
+        # The terminal cost is evaluated at the end of the horizon.
+        traj = P.simulate(x0, t0, theta, tau)
+        assert traj.terminal_cost == pytest.approx(10 * (traj.x[-1, 0] - 5) ** 2
+                                                   + (traj.x[-1, 1] - np.sin(t0 + 3.0)) ** 2, rel=1e-14)
+
+
+def test_time_dependent_compiled_gradient_equals_plain(rng):
+    behs, costs, phi = _timed_string()
+    Pc = SwitchedProblem(behs, costs, phi, 3.0, steps_per_interval=20, compiled=symbolic.compiled_model(behs, costs))
+    Pp = SwitchedProblem(behs, costs, phi, 3.0, steps_per_interval=20)
+    for _ in range(3):
+        theta, tau = _plan(Pc, rng)
+        Jc, gc = Pc.gradient([0.0, 0.2, 0.1], 1.3, theta, tau + 1.3)
+        Jp, gp = Pp.gradient([0.0, 0.2, 0.1], 1.3, theta, tau + 1.3)
+        assert Jc == pytest.approx(Jp, rel=1e-12)
+        zc, zp = np.concatenate(gc.theta + [gc.tau]), np.concatenate(gp.theta + [gp.tau])
+        np.testing.assert_allclose(zc, zp, rtol=0, atol=1e-11 * max(1.0, np.abs(zp).max()))
+
+
+def test_hand_written_timed_model_and_the_old_forms():
+    """CompiledModel(..., time=True) written by hand: the same numbers as the symbolic model; time needs in place."""
+
+    @numba.njit(error_model="numpy")
+    def rhs(i, t, x, th, env, f):
+        f[0] = th[0] + np.sin(t)
+        return (x[0] - t) ** 2 + th[0] ** 2
+
+    @numba.njit(error_model="numpy")
+    def jac(i, t, x, th, env, fx, fp, lx, lp, ft):
+        fp[0, 0] = 1.0
+        lx[0] = 2 * (x[0] - t)
+        lp[0] = 2 * th[0]
+        ft[0] = np.cos(t)
+        return -2 * (x[0] - t)
+
+    q, a = sp.symbols("q a")
+    beh = symbolic.behavior([q], [a], [a + sp.sin(T)])
+    cost = symbolic.running_cost([q], [a], (q - T) ** 2 + a ** 2)
+    hand = sqpbmpc.CompiledModel(rhs, jac, in_place=True, time=True)
+    with pytest.raises(ProblemDefinitionError, match="in place"):
+        sqpbmpc.CompiledModel(rhs, jac, time=True)
+    P1 = SwitchedProblem([beh, beh], cost, lambda s, e: s[0] ** 2, 2.0, compiled=hand)
+    P2 = SwitchedProblem([beh, beh], cost, lambda s, e: s[0] ** 2, 2.0, compiled=symbolic.compiled_model([beh] * 2, cost))
+    J1, g1 = P1.gradient([0.5], 0.4, [[0.3], [-0.2]], [1.1])
+    J2, g2 = P2.gradient([0.5], 0.4, [[0.3], [-0.2]], [1.1])
+    assert J1 == pytest.approx(J2, rel=1e-13)
+    np.testing.assert_allclose(np.concatenate(g1.theta + [g1.tau]), np.concatenate(g2.theta + [g2.tau]), rtol=1e-12)
+    z = np.array([0.3, -0.2, 0.7])
+    fd = central_fd(lambda w_: P1.evaluate(np.array([0.5]), 0.4, w_).fun, z, h=1e-5)
+    np.testing.assert_allclose(np.concatenate(g1.theta + [g1.tau]), fd, rtol=1e-6, atol=1e-8)
+
+
+def test_a_switch_cost_cannot_hold_time():
+    v0 = sp.Symbol("v0")
+    with pytest.raises(ProblemDefinitionError, match="switch cost cannot depend on the time"):
+        symbolic.switch_cost([v], [v0], (v - v0) ** 2 * T)
