@@ -27,6 +27,8 @@ whatever the backend's tolerance.
 from __future__ import annotations
 
 import math
+import os
+import sys
 import time
 import warnings
 import weakref
@@ -37,7 +39,7 @@ import numpy as np
 import qpsolvers
 import scipy.sparse as sp
 
-from .exceptions import UnknownSolverError
+from .exceptions import InvalidArgumentError, UnknownSolverError
 from .feasible import FeasibleSet
 
 __all__ = [
@@ -65,10 +67,16 @@ def available_qp_solvers() -> list[str]:
     return list(qpsolvers.available_solvers)
 
 
+#: One tolerance in each backend's own option names (:func:`tolerance_options`). ProxQP:
+#: ``eps_rel = 0`` makes its residual tests absolute, and the duality-gap test (off by
+#: default) is on with the same tolerance: ProxQP's residuals alone do not bound the
+#: complementarity, and without it a solution can stop 2.5e-6 short of an active bound
+#: at ``eps_abs = 1e-10`` (its sparse backend), so that the SQP cannot hit the bound.
 _TOLERANCE_NAMES: dict[str, Callable[[float], dict]] = {
     "osqp": lambda t: {"eps_abs": t, "eps_rel": t, "max_iter": 100000},
     "clarabel": lambda t: {"tol_gap_abs": t, "tol_gap_rel": t, "tol_feas": t},
-    "proxqp": lambda t: {"eps_abs": t, "eps_rel": 0.0},
+    "proxqp": lambda t: {"eps_abs": t, "eps_rel": 0.0, "check_duality_gap": True, "eps_duality_gap_abs": t,
+                         "eps_duality_gap_rel": 0.0},
     "piqp": lambda t: {"eps_abs": t, "eps_rel": t},
     "cvxopt": lambda t: {"abstol": t, "reltol": t, "feastol": t},
     "highs": lambda t: {"primal_feasibility_tolerance": t, "dual_feasibility_tolerance": t},
@@ -82,8 +90,38 @@ _TOLERANCE_NAMES: dict[str, Callable[[float], dict]] = {
 #: what is left of its ``max_time``, so that one QP cannot overrun the budget by much.
 TIME_LIMIT_OPTION: dict[str, str] = {"osqp": "time_limit", "clarabel": "time_limit"}
 
-#: Backend defaults that keep the library quiet and deterministic.
-_QUIET: dict[str, dict] = {"osqp": {"raise_error": False}}
+#: Backend defaults that keep the library quiet and deterministic (``SQPOptions.qp_options`` override them).
+#:
+#: - OSQP: ``raise_error=False`` reports a failed solve in the solution instead of
+#:   raising (and stops OSQP's warning that this default will change).
+#: - ProxQP: its sparse backend. The dense one (qpsolvers' choice for the dense
+#:   matrices given here) is not reproducible: the same QP, byte for byte, gives
+#:   solutions that differ in the last bits (1e-18 to 5e-16) from one process to
+#:   the next and even between calls of one process (they follow the state of the
+#:   heap; not threads, settings or the input arrays' alignment), and an SQP run
+#:   amplifies those bits into a different end (on the navigation problem, one
+#:   run in three stopped on ``step_tol`` at a KKT residual of 1.8e-6, above
+#:   ``tol``). The sparse backend gives the same bits on every call, and with the
+#:   duality-gap test of :data:`_TOLERANCE_NAMES` the same accuracy (1.5e-10 from
+#:   DAQP's solutions on the navigation QPs, the dense one 1.1e-10).
+#: - HiGHS: ``output_flag=False`` keeps its solver log off the console (qpsolvers
+#:   already sets ``log_to_console=False``); its banner is :func:`_silence_highs_banner`'s.
+_QUIET: dict[str, dict] = {
+    "osqp": {"raise_error": False},
+    "proxqp": {"backend": "sparse"},
+    "highs": {"output_flag": False},
+}
+
+#: The warnings a qpsolvers backend call is allowed to issue without reaching the
+#: caller: the wrappers' reports of a failed or inexact solve (``UserWarning``s
+#: such as "OSQP exited with status 'maximum iterations reached'", and
+#: :class:`qpsolvers.warnings.QPWarning`), which the SQP sees in the returned
+#: solution and recovers itself. They are matched by the module that issues
+#: them (also inside a callable backend, which may call qpsolvers); any other
+#: warning (the backends' own, NumPy's, a callable backend's) is left alone.
+_BACKEND_WARNINGS: tuple[dict, ...] = (
+    {"category": UserWarning, "module": r"qpsolvers(\.|$)"},
+)
 
 
 def tolerance_options(solver: str, tol: float | None) -> dict:
@@ -120,12 +158,17 @@ def resolve_backend(qp_solver: str | QPBackend) -> tuple[str, QPBackend | None]:
 
     Raises
     ------
+    InvalidArgumentError
+        For anything that is neither a string nor a callable.
     UnknownSolverError
         For a name that is not installed; the message lists what is.
     """
     if callable(qp_solver):
         return getattr(qp_solver, "__name__", type(qp_solver).__name__), qp_solver
-    if not isinstance(qp_solver, str) or qp_solver not in qpsolvers.available_solvers:
+    if not isinstance(qp_solver, str):
+        raise InvalidArgumentError(
+            f"qp_solver must be a backend name or a callable, got {type(qp_solver).__name__}")
+    if qp_solver not in qpsolvers.available_solvers:
         raise UnknownSolverError(
             f"unknown QP solver {qp_solver!r}; available: {', '.join(qpsolvers.available_solvers)} "
             "(or pass a callable backend(problem) -> qpsolvers.Solution)"
@@ -315,10 +358,13 @@ class QPSubproblem:
             G = sp.csc_matrix(G) if G is not None else None
             Aeq = sp.csc_matrix(Aeq) if Aeq is not None else None
         problem = qpsolvers.Problem(P, q, G, h, Aeq, self.b_eq, lo, hi)
+        if solver == "highs" and backend is None:
+            _silence_highs_banner()
         t = time.perf_counter()
         try:
             with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
+                for spec in _BACKEND_WARNINGS:
+                    warnings.filterwarnings("ignore", **spec)
                 if backend is None:
                     sol = qpsolvers.solve_problem(problem, solver=solver, **options)
                 else:
@@ -341,3 +387,54 @@ class QPSubproblem:
                 mult = np.maximum(np.asarray(zd, dtype=float).reshape(-1)[-self.m:], 0.0)
         return QPStep(x[: self.n], True, self.violation(z, x, rhs), solver, "", elapsed,
                       x[self.n:] if self.m else None, mult)
+
+
+_HIGHS_BANNER_SHOWN = False
+
+
+def _silence_highs_banner() -> None:
+    """Have HiGHS print its banner once, where nobody sees it, before the first HiGHS solve.
+
+    ``highspy.Highs()`` prints "Running HiGHS ..." to the C-level standard
+    output the first time a HiGHS object is made in a process, from its
+    constructor, so before any option (``output_flag``) can be set: no
+    option passed through qpsolvers stops it. HiGHS prints it once per process
+    and only while ``output_flag`` is on, so this makes that first object itself
+    with file descriptor 1 pointed at the null device; every later object,
+    qpsolvers' included, prints nothing. (The descriptor is the process's:
+    another thread writing to standard output during this one construction
+    would lose that output too.)
+    """
+    global _HIGHS_BANNER_SHOWN
+    if _HIGHS_BANNER_SHOWN:
+        return
+    _HIGHS_BANNER_SHOWN = True
+    try:
+        import highspy
+    except ImportError:
+        return
+    try:
+        sys.stdout.flush()
+        saved = os.dup(1)
+    except (OSError, ValueError, AttributeError):  # no usable descriptor 1: nothing to keep clean
+        highspy.Highs()
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        highspy.Highs()
+        _flush_c_stdout()
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
+def _flush_c_stdout() -> None:
+    """Flush the C library's ``stdout`` buffer (where it can be reached), so nothing buffered leaks later."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError, TypeError):  # e.g. Windows, where CDLL(None) is not the C library
+        pass
