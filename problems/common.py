@@ -8,6 +8,7 @@ from typing import Any, Callable
 import numpy as np
 
 from sqpbmpc import InvalidArgumentError, SwitchedProblem
+from sqpbmpc._validation import finite_float, float_vector, integer
 
 
 def settings(kind: str, defaults: dict, overrides: dict) -> dict:
@@ -29,19 +30,22 @@ def settings(kind: str, defaults: dict, overrides: dict) -> dict:
         raise InvalidArgumentError(f"unknown {kind} setting(s): {sorted(unknown)}")
     for key, value in overrides.items():
         d = defaults[key]
+        name = f"{kind} setting {key}"
         if isinstance(d, bool) or not isinstance(d, (int, float, tuple)):
-            ok = isinstance(value, type(d))
-        elif isinstance(d, tuple):
-            try:
-                arr = np.asarray(value, dtype=float)
-            except (TypeError, ValueError):
-                arr = None
-            ok = arr is not None and arr.shape == (len(d),) and bool(np.all(np.isfinite(arr)))
-        else:
-            kinds = (int, np.integer) if isinstance(d, int) else (int, float, np.integer, np.floating)
-            ok = isinstance(value, kinds) and not isinstance(value, bool) and bool(np.isfinite(value))
-        if not ok:
-            raise InvalidArgumentError(f"{kind} setting {key} = {value!r} is invalid; the default is {d!r}")
+            if not isinstance(value, type(d)):
+                raise InvalidArgumentError(f"{name} must be a {type(d).__name__}, got {value!r}; the default is {d!r}")
+            continue
+        try:
+            if isinstance(d, tuple):
+                arr = float_vector(value, name, InvalidArgumentError)
+                if arr.shape != (len(d),):
+                    raise InvalidArgumentError(f"{name} must have {len(d)} components, got {arr.shape[0]}")
+            elif isinstance(d, int):
+                integer(value, name, InvalidArgumentError)
+            else:
+                finite_float(value, name, InvalidArgumentError)
+        except InvalidArgumentError as exc:
+            raise InvalidArgumentError(f"{exc}; the default is {d!r}") from None
     return {**defaults, **overrides}
 
 

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sqpbmpc import CompiledModel, InvalidArgumentError, PathConstraint, RunningCost, SwitchedProblem, TerminalCost
+from sqpbmpc._validation import non_negative_int
 from sqpbmpc.behaviors import constant_velocity_arc
 from sqpbmpc.jit import use_compiled
 
@@ -326,8 +327,7 @@ def navigation_problem(env: str | Environment = "forest", n_switches: int = 2, c
     unknown = set(overrides) - set(NAVIGATION_DEFAULTS)
     if unknown:
         raise InvalidArgumentError(f"unknown navigation setting(s): {sorted(unknown)}")
-    if isinstance(n_switches, bool) or not isinstance(n_switches, (int, np.integer)) or n_switches < 0:
-        raise InvalidArgumentError(f"n_switches must be a non-negative integer, got {n_switches!r}")
+    n_switches = non_negative_int(n_switches, "n_switches", InvalidArgumentError)
     p = settings("navigation", NAVIGATION_DEFAULTS, overrides)
     v_d = float(p["v_d"])
     rho1, rho2, rho3, rho4, rho5 = (float(p[f"rho{k}"]) for k in range(1, 6))

@@ -25,7 +25,8 @@ import functools
 
 import numpy as np
 
-from sqpbmpc import CompiledModel, RunningCost, SwitchedProblem, TerminalCost
+from sqpbmpc import CompiledModel, InvalidArgumentError, RunningCost, SwitchedProblem, TerminalCost
+from sqpbmpc._validation import non_negative_int
 from sqpbmpc.behaviors import orbit_field, unicycle_behavior, vector_field_law
 from sqpbmpc.jit import use_compiled
 
@@ -160,13 +161,8 @@ def orbit_problem(n_switches: int = 2, compiled: bool | None = None, **overrides
     """
     unknown = set(overrides) - set(ORBIT_DEFAULTS)
     if unknown:
-        from sqpbmpc import InvalidArgumentError
-
         raise InvalidArgumentError(f"unknown orbit setting(s): {sorted(unknown)}")
-    if isinstance(n_switches, bool) or not isinstance(n_switches, (int, np.integer)) or n_switches < 0:
-        from sqpbmpc import InvalidArgumentError
-
-        raise InvalidArgumentError(f"n_switches must be a non-negative integer, got {n_switches!r}")
+    n_switches = non_negative_int(n_switches, "n_switches", InvalidArgumentError)
     p = settings("orbit", ORBIT_DEFAULTS, overrides)
     c = np.asarray(p["center"], dtype=float)
     r_d, v_d = float(p["r_d"]), float(p["v_d"])

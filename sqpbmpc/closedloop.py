@@ -25,6 +25,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ._validation import check_callable, positive_int
 from .exceptions import InvalidArgumentError, SimulationError
 from .feasible import plan_violation
 from .mpc import MPCController
@@ -136,12 +137,10 @@ def simulate_closed_loop(controller: MPCController, x0, t0: float, duration: flo
     n_steps = int(round(duration / dt)) if math.isfinite(duration) else 0
     if n_steps < 1:
         raise InvalidArgumentError(f"duration must cover at least one control period, got {duration}")
-    if isinstance(substeps, bool) or not (isinstance(substeps, (int, np.integer)) and substeps >= 1):
-        raise InvalidArgumentError(f"substeps must be a positive integer, got {substeps!r}")
+    substeps = positive_int(substeps, "substeps", InvalidArgumentError)
     for fun, name, optional in ((sense, "sense", False), (clearance, "clearance", True), (stop, "stop", True),
                                 (progress, "progress", True)):
-        if not (callable(fun) or (optional and fun is None)):
-            raise InvalidArgumentError(f"{name} must be callable, got {type(fun).__name__}")
+        check_callable(fun, name, InvalidArgumentError, optional=optional)
     log = ClosedLoopLog()
     statuses: Counter = Counter()
     faults: Counter = Counter()

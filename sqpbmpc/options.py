@@ -6,8 +6,7 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any, Iterator, Mapping
 
-import numpy as np
-
+from ._validation import non_negative_float, non_negative_int, positive_float, real_number
 from .exceptions import InvalidArgumentError
 
 __all__ = ["SQPOptions"]
@@ -85,22 +84,23 @@ class SQPOptions:
     bfgs_max_condition: float = 1e8
 
     def __post_init__(self):
-        numbers = ("tol", "max_time", "step_tol", "ftol", "armijo", "backtrack", "max_step", "qp_violation_tol",
-                   "active_tol", "bfgs_damping", "bfgs_max_condition") + (("qp_tol",) if self.qp_tol is not None else ())
-        for name in numbers:  # type first, so that the range checks below compare numbers
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or math.isnan(v):
-                raise InvalidArgumentError(f"SQPOptions.{name} must be a number, got {v!r}")
+        # Checked, not converted: the fields keep the values given.
+        err = InvalidArgumentError
+        for name in ("tol", "max_time", "armijo", "max_step", "bfgs_max_condition", "constraint_tol", "penalty",
+                     "max_penalty"):
+            positive_float(getattr(self, name), f"SQPOptions.{name}", err, allow_inf=True)
+        for name in ("step_tol", "ftol", "active_tol"):
+            non_negative_float(getattr(self, name), f"SQPOptions.{name}", err, allow_inf=True)
+        for name in ("backtrack", "bfgs_damping", "qp_violation_tol"):
+            real_number(getattr(self, name), f"SQPOptions.{name}", err)
+        if self.qp_tol is not None:
+            positive_float(self.qp_tol, "SQPOptions.qp_tol (or None)", err, allow_inf=True)
+        for name in ("max_iter", "max_backtracks"):
+            non_negative_int(getattr(self, name), f"SQPOptions.{name}", err)
         if not isinstance(self.qp_options, Mapping):
             raise InvalidArgumentError(f"SQPOptions.qp_options must be a mapping, got {self.qp_options!r}")
         if isinstance(self.qp_fallbacks, str) or not all(isinstance(f, str) for f in self.qp_fallbacks):
             raise InvalidArgumentError(f"SQPOptions.qp_fallbacks must be a tuple of names, got {self.qp_fallbacks!r}")
-        positive = ("tol", "max_time", "armijo", "max_step", "bfgs_max_condition", "constraint_tol", "penalty",
-                    "max_penalty")
-        for name in positive:
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not v > 0 or math.isnan(v):
-                raise InvalidArgumentError(f"SQPOptions.{name} must be a positive number, got {v!r}")
         if not (0.0 < self.backtrack < 1.0):
             raise InvalidArgumentError(f"SQPOptions.backtrack must lie in (0, 1), got {self.backtrack!r}")
         if not (0.0 < self.armijo < 0.5):
@@ -109,18 +109,6 @@ class SQPOptions:
             raise InvalidArgumentError(f"SQPOptions.bfgs_damping must lie in (0, 1), got {self.bfgs_damping!r}")
         if not (self.qp_violation_tol > 0.0):
             raise InvalidArgumentError(f"SQPOptions.qp_violation_tol must be > 0, got {self.qp_violation_tol!r}")
-        if not (self.active_tol >= 0.0):
-            raise InvalidArgumentError(f"SQPOptions.active_tol must be >= 0, got {self.active_tol!r}")
-        if not (self.ftol >= 0.0):
-            raise InvalidArgumentError(f"SQPOptions.ftol must be >= 0, got {self.ftol!r}")
-        if not (self.step_tol >= 0.0):
-            raise InvalidArgumentError(f"SQPOptions.step_tol must be >= 0, got {self.step_tol!r}")
-        for name in ("max_iter", "max_backtracks"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
-                raise InvalidArgumentError(f"SQPOptions.{name} must be a non-negative integer, got {v!r}")
-        if self.qp_tol is not None and not self.qp_tol > 0:
-            raise InvalidArgumentError(f"SQPOptions.qp_tol must be positive or None, got {self.qp_tol!r}")
         object.__setattr__(self, "qp_options", _FrozenMapping(self.qp_options))
         object.__setattr__(self, "qp_fallbacks", tuple(self.qp_fallbacks))
 
