@@ -42,8 +42,9 @@ from typing import Callable
 
 import numpy as np
 
+from ._validation import check_callable, positive_float
 from .exceptions import ProblemDefinitionError
-from .problem import Behavior, _positive
+from .problem import Behavior
 
 __all__ = [
     "unicycle",
@@ -127,6 +128,7 @@ def compose(
     plant_jacobians: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]],
     law: FeedbackLaw,
     name: str | None = None,
+    state_dim: int | None = None,
 ) -> Behavior:
     r"""Close a plant :math:`f(x, u)` with a feedback law :math:`\kappa(x, \theta)`.
 
@@ -140,6 +142,10 @@ def compose(
         The feedback law.
     name : str, optional
         Label of the behavior (default: the law's).
+    state_dim : int, optional
+        The plant's state length, declared for the behavior
+        (:attr:`Behavior.state_dim <sqpbmpc.Behavior.state_dim>`), so that a
+        problem rejects a state of another length by name.
 
     Returns
     -------
@@ -161,12 +167,13 @@ def compose(
         _, fu = plant_jacobians(x, u)
         return fu @ ut
 
-    return Behavior(dynamics, law.n_params, jac_x=jac_x, jac_params=jac_params, name=name or law.name)
+    return Behavior(dynamics, law.n_params, jac_x=jac_x, jac_params=jac_params, name=name or law.name,
+                    state_dim=state_dim)
 
 
 def unicycle_behavior(law: FeedbackLaw, name: str | None = None) -> Behavior:
-    """:func:`compose` with the :func:`unicycle` plant."""
-    return compose(unicycle, unicycle_jacobians, law, name)
+    """:func:`compose` with the :func:`unicycle` plant (state length 3, declared)."""
+    return compose(unicycle, unicycle_jacobians, law, name, state_dim=3)
 
 
 def vector_field_law(field: VectorField) -> FeedbackLaw:
@@ -212,7 +219,8 @@ def vector_field_law(field: VectorField) -> FeedbackLaw:
 
 def _fixed_gain(value, name: str) -> float | None:
     """A fixed positive gain, or ``None`` when the gain is a parameter."""
-    return None if value is None else _positive(value, f"{name} (a fixed gain, or None for a parameter)")
+    return None if value is None else positive_float(value, f"{name} (a fixed gain, or None for a parameter)",
+                                                     ProblemDefinitionError)
 
 
 def gradient_field_law(
@@ -299,9 +307,8 @@ def gradient_field_law(
     >>> bool(abs(v) < 1e-12), float(w)  # facing across the descent direction: turn left
     (True, 1.0)
     """
-    for fun, label in ((potential_grad, "potential_grad"), (potential_hess, "potential_hess")):
-        if not callable(fun):
-            raise ProblemDefinitionError(f"{label} must be callable, got {type(fun).__name__}")
+    check_callable(potential_grad, "potential_grad", ProblemDefinitionError)
+    check_callable(potential_hess, "potential_hess", ProblemDefinitionError)
     fixed = (_fixed_gain(k_v, "k_v"), _fixed_gain(k_w, "k_w"))
     free = tuple(i for i, g in enumerate(fixed) if g is None)  # 0: k_v, 1: k_w
 
@@ -428,7 +435,7 @@ def goal_field(goal, saturation: float | None = None) -> VectorField:
         If ``goal`` is not a finite point or ``saturation`` is not positive.
     """
     xg = _as_point(goal, "goal")
-    inv_s2 = 0.0 if saturation is None else 1.0 / _positive(saturation, "saturation") ** 2
+    inv_s2 = 0.0 if saturation is None else 1.0 / positive_float(saturation, "saturation", ProblemDefinitionError) ** 2
     eye = np.eye(2)
 
     def value(p, theta):
@@ -497,7 +504,7 @@ def repulsion_field(points, decay: float = 4.0) -> VectorField:
         pts = pts.reshape(0, 2)
     if pts.ndim != 2 or pts.shape[1] != 2 or not np.all(np.isfinite(pts)):
         raise ProblemDefinitionError(f"points must be finite, of shape (m, 2); got shape {pts.shape}")
-    beta = _positive(decay, "decay")
+    beta = positive_float(decay, "decay", ProblemDefinitionError)
     eye = np.eye(2)
 
     def push(p):

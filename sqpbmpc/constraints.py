@@ -49,7 +49,10 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .derivatives import fd_jacobian, fd_row_jacobians
+from ._validation import check_callable, finite_float, integer, non_negative_float, positive_float
 from .exceptions import ProblemDefinitionError
+
+_PDE = ProblemDefinitionError
 
 __all__ = [
     "LinearConstraint",
@@ -89,9 +92,13 @@ class LinearConstraint:
     name: str = "linear"
 
     def __post_init__(self):
-        A = np.atleast_2d(np.asarray(self.A, dtype=float))
-        lo = np.broadcast_to(np.asarray(self.lower, dtype=float), (A.shape[0],)).copy()
-        hi = np.broadcast_to(np.asarray(self.upper, dtype=float), (A.shape[0],)).copy()
+        try:
+            A = np.atleast_2d(np.asarray(self.A, dtype=float))
+            lo = np.broadcast_to(np.asarray(self.lower, dtype=float), (A.shape[0],)).copy()
+            hi = np.broadcast_to(np.asarray(self.upper, dtype=float), (A.shape[0],)).copy()
+        except (TypeError, ValueError) as exc:
+            raise ProblemDefinitionError(f"constraint {self.name}: A must be a matrix of numbers and lower, upper "
+                                         f"numbers or one per row ({exc})") from exc
         if not np.all(np.isfinite(A)):
             raise ProblemDefinitionError(f"constraint {self.name}: A must be finite")
         if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
@@ -109,11 +116,25 @@ def linear_constraint(A, b, name: str = "A z <= b") -> LinearConstraint:
 
 @dataclass(frozen=True)
 class DwellTime:
-    """Every interval lasts at least ``min_interval`` (see :func:`dwell_time`)."""
+    """Every interval lasts at least ``min_interval`` (see :func:`dwell_time`).
+
+    Raises
+    ------
+    ProblemDefinitionError
+        If a length is not a finite number ``>= 0``.
+    """
 
     min_interval: float
     first: float | None = None
     last: float | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "min_interval",
+                           non_negative_float(self.min_interval, "dwell_time: min_interval", _PDE))
+        for name in ("first", "last"):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, non_negative_float(v, f"dwell_time: {name}", _PDE))
 
 
 def dwell_time(min_interval: float, first: float | None = None, last: float | None = None) -> DwellTime:
@@ -128,9 +149,14 @@ def dwell_time(min_interval: float, first: float | None = None, last: float | No
         own first-interval minimum ``dt`` applies on top.
     last : float, optional
         Minimum of :math:`t_0 + \Delta - \tau_N` (default ``min_interval``).
+
+    Raises
+    ------
+    ProblemDefinitionError
+        If a length is not a finite number ``>= 0`` (checked here, not when the
+        problem is built).
     """
-    return DwellTime(float(min_interval), None if first is None else float(first),
-                     None if last is None else float(last))
+    return DwellTime(min_interval, first, last)
 
 
 @dataclass(frozen=True)
@@ -141,10 +167,15 @@ class Pinned:
     index: int
     value: float
 
+    def __post_init__(self):
+        object.__setattr__(self, "interval", integer(self.interval, "pinned: interval", _PDE, minimum=0))
+        object.__setattr__(self, "index", integer(self.index, "pinned: index", _PDE, minimum=0))
+        object.__setattr__(self, "value", finite_float(self.value, "pinned: value", _PDE))
+
 
 def pinned(interval: int, index: int, value: float) -> Pinned:
     r"""Pin a parameter: :math:`\theta_{i,k} = v`, enforced as the bounds :math:`v \le \theta_{i,k} \le v`."""
-    return Pinned(int(interval), int(index), float(value))
+    return Pinned(interval, index, value)
 
 
 @dataclass(frozen=True)
@@ -153,6 +184,16 @@ class Shared:
 
     index: int
     intervals: tuple
+
+    def __post_init__(self):
+        object.__setattr__(self, "index", integer(self.index, "shared: index", _PDE, minimum=0))
+        try:
+            its = tuple(self.intervals)
+        except TypeError as exc:
+            raise ProblemDefinitionError(f"shared: intervals must be a sequence of interval indices, "
+                                         f"got {self.intervals!r}") from exc
+        object.__setattr__(self, "intervals",
+                           tuple(integer(i, f"shared: intervals[{k}]", _PDE, minimum=0) for k, i in enumerate(its)))
 
 
 def shared(index: int, intervals: Sequence[int] | None = None) -> Shared:
@@ -165,7 +206,7 @@ def shared(index: int, intervals: Sequence[int] | None = None) -> Shared:
     intervals : sequence of int, optional
         The intervals that share it (default: all).
     """
-    return Shared(int(index), tuple(int(i) for i in intervals) if intervals is not None else ())
+    return Shared(index, tuple(intervals) if intervals is not None else ())
 
 
 @dataclass(frozen=True)
@@ -175,12 +216,15 @@ class RateLimit:
     index: int
     max_change: float
 
+    def __post_init__(self):
+        object.__setattr__(self, "index", integer(self.index, "rate_limit: index", _PDE, minimum=0))
+        object.__setattr__(self, "max_change",
+                           non_negative_float(self.max_change, "rate_limit: max_change", _PDE, allow_inf=True))
+
 
 def rate_limit(index: int, max_change: float) -> RateLimit:
     r"""Bound the change of a parameter between consecutive behaviors, :math:`|\theta_{i,k} - \theta_{i-1,k}| \le c`."""
-    if not max_change >= 0:
-        raise ProblemDefinitionError(f"rate_limit: max_change must be >= 0, got {max_change!r}")
-    return RateLimit(int(index), float(max_change))
+    return RateLimit(index, max_change)
 
 
 @dataclass(frozen=True)
@@ -201,6 +245,10 @@ class TerminalConstraint:
     fun: Callable
     grad: Callable | None = None
     name: str = "terminal"
+
+    def __post_init__(self):
+        check_callable(self.fun, f"terminal constraint {self.name}: fun", _PDE)
+        check_callable(self.grad, f"terminal constraint {self.name}: grad", _PDE, optional=True)
 
     def values(self, x, env) -> np.ndarray:
         return np.atleast_1d(np.asarray(self.fun(x, env), dtype=float))
@@ -247,8 +295,10 @@ class PathConstraint:
     vectorized: bool = False
 
     def __post_init__(self):
-        if not self.rho > 0:
-            raise ProblemDefinitionError(f"path constraint {self.name}: rho must be > 0")
+        check_callable(self.fun, f"path constraint {self.name}: fun", _PDE)
+        check_callable(self.grad_x, f"path constraint {self.name}: grad_x", _PDE, optional=True)
+        check_callable(self.grad_params, f"path constraint {self.name}: grad_params", _PDE, optional=True)
+        positive_float(self.rho, f"path constraint {self.name}: rho", _PDE)
 
     # One node: (x, theta) -> values (m,), Jacobians (m, n) and (m, p).
     def values(self, x, theta, env) -> np.ndarray:
@@ -364,11 +414,9 @@ def compile_constraints(constraints, layout, lower: np.ndarray, upper: np.ndarra
     groups, rows, lo, hi, nonlinear = [], [], [], [], []
     for c in constraints:
         if isinstance(c, DwellTime):
-            d = c.min_interval
+            d = c.min_interval  # finite and >= 0 (checked by DwellTime)
             first = d if c.first is None else c.first
             last = d if c.last is None else c.last
-            if min(d, first, last) < 0 or not np.isfinite([d, first, last]).all():
-                raise ProblemDefinitionError(f"dwell_time: lengths must be finite and >= 0, got {c}")
             new = np.full(N + 1, d)
             new[0], new[-1] = first, last
             if N == 0:

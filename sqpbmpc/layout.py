@@ -13,6 +13,7 @@ from typing import Sequence
 
 import numpy as np
 
+from ._validation import float_vector
 from .exceptions import InvalidArgumentError
 
 __all__ = ["Layout"]
@@ -89,7 +90,7 @@ class Layout:
             )
         parts = []
         for i, (th, p) in enumerate(zip(seq, self.n_params)):
-            arr = _as_float_vector(th, f"theta[{i}]")
+            arr = float_vector(th, f"theta[{i}]", InvalidArgumentError)
             if arr.shape != (p,):
                 raise InvalidArgumentError(
                     f"theta[{i}] has shape {arr.shape}; interval {i} expects ({p},)"
@@ -110,30 +111,3 @@ class Layout:
     def unpack(self, z: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
         """Parameter vectors and relative switch times held in ``z``."""
         return self.unpack_theta(z), np.array(z[self.tau_slice], dtype=float)
-
-
-def _as_finite_float(value, name: str) -> float:
-    """A finite float, or an :class:`InvalidArgumentError` naming the argument."""
-    if isinstance(value, bool):
-        raise InvalidArgumentError(f"{name} must be a number, got {value!r}")
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise InvalidArgumentError(f"{name} must be a number, got {value!r}") from exc
-    if not np.isfinite(v):
-        raise InvalidArgumentError(f"{name} must be finite, got {v}")
-    return v
-
-
-def _as_float_vector(value, name: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InvalidArgumentError(f"{name} must be an array of numbers") from exc
-    if arr.ndim == 0:
-        arr = arr.reshape(1)
-    if arr.ndim != 1:
-        raise InvalidArgumentError(f"{name} must be one-dimensional, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise InvalidArgumentError(f"{name} contains non-finite values: {arr}")
-    return arr

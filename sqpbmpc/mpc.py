@@ -18,7 +18,8 @@ cost).
 What a step guarantees
 ----------------------
 :meth:`MPCController.step` validates its inputs (a state or time that is not
-finite, or of the wrong shape, is an :class:`~sqpbmpc.InvalidArgumentError`)
+finite, a state of the wrong shape or length, or a time before the previous
+step's, is an :class:`~sqpbmpc.InvalidArgumentError`)
 and otherwise *always returns a plan*: finite parameters within their bounds
 and ordered switch times in :math:`[t_0 + s_{\min}, t_0 + \Delta]`, checked
 exactly before it is returned. Faults on the way are recovered and reported in
@@ -51,7 +52,10 @@ process with an external watchdog if that must be survived.
 
 Exceptions raised by user code (behaviors, costs, the filter) other than
 library errors and arithmetic overflow (which the problem reports as a
-:class:`~sqpbmpc.SimulationError`) are programming errors and propagate.
+:class:`~sqpbmpc.SimulationError`) are programming errors and propagate, and so
+does a :class:`~sqpbmpc.ProblemDefinitionError` (a running cost found to
+return a vector on the problem's first evaluation, ...): no retry repairs a
+problem defined wrongly.
 """
 
 from __future__ import annotations
@@ -63,11 +67,11 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .exceptions import InvalidArgumentError, SQPBMPCError
+from ._validation import check_callable, finite_float
+from .exceptions import InvalidArgumentError, ProblemDefinitionError, SQPBMPCError
 from .feasible import plan_violation
 from .hessian import DampedBFGS
 from .problem import SwitchedProblem
-from .layout import _as_finite_float
 from .qp import DEFAULT_QP_SOLVER, resolve_backend
 from .options import SQPOptions
 from .result import SQPResult, SQPStatus
@@ -192,8 +196,9 @@ class MPCController:
     Raises
     ------
     InvalidArgumentError
-        For an invalid argument; :class:`~sqpbmpc.UnknownSolverError` for a
-        backend name that is not installed.
+        For an invalid argument (``qp_solver`` neither a name nor a callable
+        included); :class:`~sqpbmpc.UnknownSolverError` for a backend name
+        that is not installed.
     """
 
     def __init__(self, problem: SwitchedProblem, dt: float, qp_solver: str | Callable = DEFAULT_QP_SOLVER,
@@ -204,12 +209,11 @@ class MPCController:
                  optimizer: Callable[..., SQPResult] | None = None):
         if not isinstance(problem, SwitchedProblem):
             raise InvalidArgumentError(f"problem must be a SwitchedProblem, not {type(problem).__name__}")
-        dt = _as_finite_float(dt, "dt")
+        dt = finite_float(dt, "dt", InvalidArgumentError)
         if not (0.0 < dt <= problem.horizon):
             raise InvalidArgumentError(f"dt must lie in (0, horizon = {problem.horizon}], got {dt}")
         resolve_backend(qp_solver)
-        if optimizer is not None and not callable(optimizer):
-            raise InvalidArgumentError(f"optimizer must be callable, got {type(optimizer).__name__}")
+        check_callable(optimizer, "optimizer", InvalidArgumentError, optional=True)
         self.optimizer = SQPOptimizer(qp_solver) if optimizer is None else optimizer
         options = SQPOptions.for_mpc() if options is None else options
         if not isinstance(options, SQPOptions):
@@ -223,14 +227,13 @@ class MPCController:
         self.problem = problem
         self.dt = dt
         self.qp_solver = qp_solver
-        first = dt if min_first_interval is None else _as_finite_float(min_first_interval, "min_first_interval")
+        first = dt if min_first_interval is None else finite_float(min_first_interval, "min_first_interval",
+                                                                   InvalidArgumentError)
         if not (0.0 <= first <= problem.horizon):
             raise InvalidArgumentError(f"min_first_interval must lie in [0, horizon], got {first}")
         self.min_first_interval = first if problem.n_switches else 0.0
         self._feasible = problem.feasible_set(self.min_first_interval)  # fails early if dwell times cannot fit
-        if env_filter is not None and not callable(env_filter):
-            raise InvalidArgumentError(f"env_filter must be callable, got {type(env_filter).__name__}")
-        self.env_filter = env_filter
+        self.env_filter = check_callable(env_filter, "env_filter", InvalidArgumentError, optional=True)
         lb, ub = problem.params_lower, problem.params_upper
         both = np.isfinite(lb) & np.isfinite(ub)
         mid = np.where(both, 0.5 * (np.where(both, lb, 0.0) + np.where(both, ub, 0.0)), np.clip(0.0, lb, ub))
@@ -240,7 +243,8 @@ class MPCController:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the previous plan and the curvature (the next step starts cold)."""
+        """Forget the previous plan, the curvature and the last step's time (the next step starts cold, at any time)."""
+        self._last_t: float | None = None
         self._theta: list | None = None
         self._tau: np.ndarray | None = None
         self._hessian: np.ndarray | None = None
@@ -337,15 +341,30 @@ class MPCController:
             say what happened (see the module documentation). If no plan could
             be optimized the previous plan, shifted, is held with ``ok = False``.
 
+        Steps come in time order: ``t`` may equal the last step's time (a
+        re-plan at the same instant, warm-started from that plan) but not be
+        earlier; :meth:`reset` starts over at any time.
+
         Raises
         ------
         InvalidArgumentError
-            For a state or time that is not finite or of the wrong shape.
+            For a state or time that is not finite or of the wrong shape (the
+            state's length is checked against the problem's, see
+            :meth:`SwitchedProblem.validate_state <sqpbmpc.SwitchedProblem.validate_state>`),
+            or a time before the last step's.
+        ProblemDefinitionError
+            For a problem found to be defined inconsistently on its first use
+            (a behavior or a running cost returning the wrong shape): that is
+            a programming error, not a fault to recover from.
         """
         tic = time.perf_counter()
         P = self.problem
-        t = P._validate_t0(t)
-        x = P.validate_state(x)
+        t = P._validate_t0(t, "t")
+        if self._last_t is not None and t < self._last_t:
+            raise InvalidArgumentError(
+                f"t = {t!r} is before the last step's time {self._last_t!r}: steps must not go back in time "
+                "(reset() starts over)")
+        x = P.validate_state(x, "x")
         faults: list[str] = []
         notes: list[str] = []
         theta_ws, tau_ws, B = self.shifted_plan(t)
@@ -390,6 +409,7 @@ class MPCController:
             notes.insert(0, "kept the previous plan, shifted")
         self._theta = [np.asarray(th, dtype=float).copy() for th in theta]
         self._tau = np.asarray(tau, dtype=float).copy()
+        self._last_t = t
         elapsed = time.perf_counter() - tic
         if elapsed > self.options.max_time:
             faults.append("time-overrun")
@@ -417,6 +437,8 @@ class MPCController:
         result: SQPResult | None = None
         try:
             result = self.optimize(x, t, theta_ws, tau_ws, env, B, opts)
+        except ProblemDefinitionError:  # a programming error, not a fault: no retry can repair it
+            raise
         except SQPBMPCError as exc:
             notes.append(f"the optimizer raised {type(exc).__name__}: {exc}")
             kind = "sqp-error"
@@ -435,6 +457,8 @@ class MPCController:
             opts = opts.replace(max_time=max(opts.max_time - (time.perf_counter() - tic), 1e-9))
         try:
             result = self.optimize(x, t, theta_c, tau_c, env, None, opts)
+        except ProblemDefinitionError:
+            raise
         except SQPBMPCError as exc:
             notes.append(f"the cold restart raised {type(exc).__name__}: {exc}")
             faults.append("sqp-error")

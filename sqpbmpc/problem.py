@@ -16,6 +16,7 @@ A :class:`SwitchedProblem` is immutable; the receding-horizon state lives in
 
 from __future__ import annotations
 
+import numbers
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -27,8 +28,9 @@ from .derivatives import fd_gradient, fd_jacobian
 from .exceptions import InvalidArgumentError, ProblemDefinitionError, SimulationError
 from .feasible import FeasibleSet
 from .evaluation import Evaluation, evaluate
-from .layout import Layout, _as_finite_float, _as_float_vector
+from .layout import Layout
 from .simulate import Trajectory
+from ._validation import check_callable, finite_float, float_vector, non_negative_int, positive_float, positive_int
 
 __all__ = [
     "Behavior",
@@ -39,22 +41,13 @@ __all__ = [
 ]
 
 
-def _check_callable(obj, name: str, optional: bool = False) -> None:
-    if obj is None and optional:
-        return
-    if not callable(obj):
-        raise ProblemDefinitionError(f"{name} must be callable, got {type(obj).__name__}")
-
-
-def _positive(value, name: str) -> float:
-    """A finite positive number, or a :class:`ProblemDefinitionError` naming it."""
+def _is_number(value) -> bool:
+    """Whether a cost's return value is one real number (what the evaluation converts with ``float``)."""
     try:
-        out = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ProblemDefinitionError(f"{name} must be a number, got {value!r}") from exc
-    if not np.isfinite(out) or out <= 0.0:
-        raise ProblemDefinitionError(f"{name} must be finite and > 0, got {value!r}")
-    return out
+        return (isinstance(value, (numbers.Real, np.generic, np.ndarray)) and np.size(value) == 1
+                and np.asarray(value).dtype.kind in "biuf")
+    except Exception:  # an object NumPy cannot even look at
+        return False
 
 
 class Behavior:
@@ -76,9 +69,15 @@ class Behavior:
         Central differences when omitted.
     name : str, optional
         A label for reports and error messages.
+    state_dim : int, optional
+        The length ``n`` of the state the dynamics act on, when it is fixed
+        (the unicycle behaviors of :mod:`sqpbmpc.behaviors` declare 3). A
+        problem built from behaviors that declare it rejects a state of
+        another length with an :class:`~sqpbmpc.InvalidArgumentError` that
+        names the expected length, before calling any of them.
     """
 
-    __slots__ = ("_dynamics", "_n_params", "_jac_x", "_jac_params", "_name")
+    __slots__ = ("_dynamics", "_n_params", "_jac_x", "_jac_params", "_name", "_state_dim")
 
     def __init__(
         self,
@@ -87,14 +86,14 @@ class Behavior:
         jac_x: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
         jac_params: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
         name: str | None = None,
+        state_dim: int | None = None,
     ):
-        _check_callable(dynamics, "dynamics")
-        _check_callable(jac_x, "jac_x", optional=True)
-        _check_callable(jac_params, "jac_params", optional=True)
-        if isinstance(n_params, bool) or not isinstance(n_params, (int, np.integer)) or n_params < 0:
-            raise ProblemDefinitionError(f"n_params must be a non-negative integer, got {n_params!r}")
+        check_callable(dynamics, "dynamics", ProblemDefinitionError)
+        check_callable(jac_x, "jac_x", ProblemDefinitionError, optional=True)
+        check_callable(jac_params, "jac_params", ProblemDefinitionError, optional=True)
+        self._n_params = non_negative_int(n_params, "n_params", ProblemDefinitionError)
+        self._state_dim = None if state_dim is None else positive_int(state_dim, "state_dim", ProblemDefinitionError)
         self._dynamics = dynamics
-        self._n_params = int(n_params)
         self._jac_x = jac_x
         self._jac_params = jac_params
         self._name = name if name is not None else getattr(dynamics, "__name__", "behavior")
@@ -103,6 +102,11 @@ class Behavior:
     def n_params(self) -> int:
         """Number of parameters :math:`\\dim \\theta`."""
         return self._n_params
+
+    @property
+    def state_dim(self) -> int | None:
+        """The declared length of the state, or ``None`` if the behavior did not declare one."""
+        return self._state_dim
 
     @property
     def name(self) -> str:
@@ -155,9 +159,9 @@ class RunningCost:
     __slots__ = ("fun", "_grad_x", "_grad_params")
 
     def __init__(self, fun, grad_x=None, grad_params=None):
-        _check_callable(fun, "running_cost")
-        _check_callable(grad_x, "grad_x", optional=True)
-        _check_callable(grad_params, "grad_params", optional=True)
+        check_callable(fun, "running_cost", ProblemDefinitionError)
+        check_callable(grad_x, "grad_x", ProblemDefinitionError, optional=True)
+        check_callable(grad_params, "grad_params", ProblemDefinitionError, optional=True)
         self.fun = fun
         self._grad_x = grad_x
         self._grad_params = grad_params
@@ -199,8 +203,8 @@ class TerminalCost:
     __slots__ = ("fun", "_grad_x")
 
     def __init__(self, fun, grad_x=None):
-        _check_callable(fun, "terminal_cost")
-        _check_callable(grad_x, "grad_x", optional=True)
+        check_callable(fun, "terminal_cost", ProblemDefinitionError)
+        check_callable(grad_x, "grad_x", ProblemDefinitionError, optional=True)
         self.fun = fun
         self._grad_x = grad_x
 
@@ -231,8 +235,8 @@ class SwitchCost:
     __slots__ = ("fun", "_grad")
 
     def __init__(self, fun, grad=None):
-        _check_callable(fun, "switch_cost")
-        _check_callable(grad, "grad", optional=True)
+        check_callable(fun, "switch_cost", ProblemDefinitionError)
+        check_callable(grad, "grad", ProblemDefinitionError, optional=True)
         self.fun = fun
         self._grad = grad
 
@@ -291,13 +295,21 @@ class SwitchedProblem:
         Hard constraints (:mod:`sqpbmpc.constraints`): dwell times, pinned or
         shared parameters, rate limits, general linear rows on
         ``z = (theta, tau - t0)``, terminal and path constraints.
+    state_dim : int, optional
+        The length of the state. Default: the one the behaviors declare
+        (:attr:`Behavior.state_dim`), if any. When known, a state of another
+        length is an :class:`~sqpbmpc.InvalidArgumentError` naming the expected
+        length. When not, the behaviors are probed on the first state of each
+        length (:meth:`validate_state`), and a length on which they fail after
+        another one worked is reported the same way.
 
     Raises
     ------
     ProblemDefinitionError
         If any argument is inconsistent (wrong counts, ``horizon <= 0``,
-        ``steps_per_interval < 1``, a lower bound above an upper bound, ...),
-        or if the linear constraints cannot be met by any plan.
+        ``steps_per_interval < 1``, a lower bound above an upper bound, a NaN
+        bound, behaviors declaring different state lengths, ...), or if the
+        linear constraints cannot be met by any plan.
     """
 
     def __init__(
@@ -313,6 +325,7 @@ class SwitchedProblem:
         name: str | None = None,
         compiled: CompiledModel | None = None,
         constraints=(),
+        state_dim: int | None = None,
     ):
         if isinstance(behaviors, Behavior):
             behaviors = [behaviors]
@@ -352,16 +365,9 @@ class SwitchedProblem:
             sc = switch_cost if isinstance(switch_cost, SwitchCost) else SwitchCost(switch_cost)
             self._switch = (sc,) * (M - 1)
 
-        self._horizon = horizon = _positive(horizon, "horizon")
-        if (
-            isinstance(steps_per_interval, bool)
-            or not isinstance(steps_per_interval, (int, np.integer))
-            or steps_per_interval < 1
-        ):
-            raise ProblemDefinitionError(
-                f"steps_per_interval must be an integer >= 1, got {steps_per_interval!r}"
-            )
-        self._K = int(steps_per_interval)
+        self._horizon = horizon = positive_float(horizon, "horizon", ProblemDefinitionError)
+        self._K = positive_int(steps_per_interval, "steps_per_interval", ProblemDefinitionError)
+        self._state_dim, self._state_dim_source = self._declared_state_dim(state_dim)
         # The step index of every grid node within its interval, and its interval.
         self._grid_k = np.tile(np.arange(self._K, dtype=float), M)
         self._grid_interval = np.minimum(np.arange(M * self._K + 1) // self._K, M - 1)
@@ -389,6 +395,7 @@ class SwitchedProblem:
         self._constraint_list = constraints
         self._off = self._layout.offsets
         self._probed: set[int] = set()
+        self._costs_probed: set[int] = set()
         self._feasible_sets: dict = {}
         self._lb.setflags(write=False)
         self._ub.setflags(write=False)
@@ -398,6 +405,22 @@ class SwitchedProblem:
         self._zscale.setflags(write=False)
 
     # ------------------------------------------------------------------ set-up
+    def _declared_state_dim(self, state_dim) -> tuple[int | None, str]:
+        """The state length given or declared by the behaviors, and who declared it."""
+        if state_dim is not None:
+            n = positive_int(state_dim, "state_dim", ProblemDefinitionError)
+            for i, b in enumerate(self._behaviors):
+                if b.state_dim is not None and b.state_dim != n:
+                    raise ProblemDefinitionError(
+                        f"state_dim = {n}, but behavior {i} ({b.name}) declares state_dim = {b.state_dim}")
+            return n, "state_dim"
+        declared = {b.state_dim for b in self._behaviors} - {None}
+        if len(declared) > 1:
+            listed = ", ".join(f"{i} ({b.name}): {b.state_dim}" for i, b in enumerate(self._behaviors)
+                               if b.state_dim is not None)
+            raise ProblemDefinitionError(f"the behaviors declare different state lengths: {listed}")
+        return (declared.pop(), "behaviors") if declared else (None, "")
+
     def _bounds(self, spec, name: str, fill: float) -> np.ndarray:
         sizes = self._layout.n_params
         if spec is None:
@@ -406,11 +429,15 @@ class SwitchedProblem:
             arr = np.asarray(spec, dtype=float)
         except (TypeError, ValueError):
             arr = None
-        if arr is not None and arr.ndim == 1 and not np.any(np.isnan(arr)):
-            if len(set(sizes)) == 1 and arr.shape == (sizes[0],):
-                return np.tile(arr, len(sizes))
-            if arr.shape == (self._layout.n_theta,):
-                return arr.copy()
+        if arr is not None and arr.ndim == 1 and (
+                (len(set(sizes)) == 1 and arr.shape == (sizes[0],)) or arr.shape == (self._layout.n_theta,)):
+            nan = np.isnan(arr)
+            if not nan.any():
+                return np.tile(arr, len(sizes)) if arr.shape != (self._layout.n_theta,) else arr.copy()
+            # A NaN that is not a None entry (None means an unbounded interval, below) is an error.
+            if not any(e is None for e in np.asarray(spec, dtype=object).reshape(-1)):
+                raise ProblemDefinitionError(
+                    f"{name} contains NaN at position {int(np.argmax(nan))}; use -inf or inf for an unbounded entry")
         try:
             entries = list(spec)
         except TypeError as exc:
@@ -431,7 +458,8 @@ class SwitchedProblem:
             if arr.shape != (p,):
                 raise ProblemDefinitionError(f"{name}[{i}] has shape {arr.shape}; interval {i} expects ({p},)")
             if np.any(np.isnan(arr)):
-                raise ProblemDefinitionError(f"{name}[{i}] contains NaN")
+                raise ProblemDefinitionError(
+                    f"{name}[{i}] contains NaN; use -inf or inf for an unbounded entry")
             parts.append(arr)
         return np.concatenate(parts) if parts else np.zeros(0)
 
@@ -517,7 +545,8 @@ class SwitchedProblem:
         return SwitchedProblem(self._behaviors, list(self._running), self._terminal, self._horizon,
                                switch_cost=list(self._switch) or None, params_lower=self._lb,
                                params_upper=self._ub, steps_per_interval=self._K, name=self._name,
-                               compiled=self._compiled, constraints=self._constraint_list + tuple(constraints))
+                               compiled=self._compiled, constraints=self._constraint_list + tuple(constraints),
+                               state_dim=self._state_dim if self._state_dim_source == "state_dim" else None)
 
     @property
     def constraints(self) -> ConstraintSet:
@@ -561,12 +590,40 @@ class SwitchedProblem:
         )
 
     # ------------------------------------------------------------ validation
-    def validate_state(self, x0) -> np.ndarray:
-        """``x0`` as a finite float vector, or an :class:`InvalidArgumentError`."""
-        x = _as_float_vector(x0, "x0")
-        if x.shape[0] == 0:
-            raise InvalidArgumentError("x0 must have at least one component")
-        self._probe(x)
+    def validate_state(self, x0, name: str = "x0") -> np.ndarray:
+        """``x0`` as a finite float vector of the problem's state length.
+
+        The first state of each length is also the probe of the behaviors
+        (:meth:`_probe`): each is called once on it, and must return arrays of
+        the right shapes.
+
+        Parameters
+        ----------
+        x0 : array_like, shape (n,)
+            The state.
+        name : str, default "x0"
+            How messages name it (``"x"`` for :meth:`MPCController.step <sqpbmpc.MPCController.step>`).
+
+        Raises
+        ------
+        InvalidArgumentError
+            If ``x0`` is not a finite vector, or its length is not the
+            declared :attr:`state_dim`, or the behaviors fail on its length
+            after another length worked.
+        ProblemDefinitionError
+            If a behavior fails or returns a wrong shape on the first state
+            the problem sees (nothing tells whether the state or the behavior
+            is wrong then; declare ``state_dim`` to have the state checked).
+        """
+        x = float_vector(x0, name, InvalidArgumentError)
+        n = x.shape[0]
+        if n == 0:
+            raise InvalidArgumentError(f"{name} must have at least one component")
+        if self._state_dim is not None and n != self._state_dim:
+            expect = ("the problem's behaviors expect" if self._state_dim_source == "behaviors"
+                      else "the problem's state_dim is")
+            raise InvalidArgumentError(f"{name} has {n} components; {expect} {self._state_dim}")
+        self._probe(x, name)
         return x
 
     def validate_tau(self, tau, t0: float) -> np.ndarray:
@@ -599,14 +656,36 @@ class SwitchedProblem:
         """Concatenated parameters after checking the count, the shapes and finiteness."""
         return self._layout.pack_theta(theta)
 
-    def _validate_t0(self, t0) -> float:
-        return _as_finite_float(t0, "t0")
+    def _validate_t0(self, t0, name: str = "t0") -> float:
+        return finite_float(t0, name, InvalidArgumentError)
 
-    def _probe(self, x: np.ndarray) -> None:
-        """Check once per state dimension that behaviors and costs return the right shapes."""
+    @property
+    def state_dim(self) -> int | None:
+        """The declared length of the state (``state_dim``, or the behaviors' own), or ``None``."""
+        return self._state_dim
+
+    def _probe(self, x: np.ndarray, name: str = "x0") -> None:
+        """Check once per state length that the behaviors (and a compiled model) return the right shapes.
+
+        When they fail on a length after another length worked, the state is
+        what is wrong: an :class:`InvalidArgumentError` naming the lengths that work.
+        """
         n = x.shape[0]
         if n in self._probed:
             return
+        try:
+            self._probe_behaviors(x, name)
+        except ProblemDefinitionError as exc:
+            if not self._probed:
+                raise
+            known = " or ".join(str(k) for k in sorted(self._probed))
+            raise InvalidArgumentError(f"{name} has {n} components; the problem's behaviors expect {known}") from exc
+        if self._compiled is not None:
+            check_model(self._compiled, self, x)
+        self._probed.add(n)
+
+    def _probe_behaviors(self, x: np.ndarray, name: str) -> None:
+        n = x.shape[0]
         for i, b in enumerate(self._behaviors):
             th = np.clip(np.zeros(b.n_params), self._lb[self._off[i] : self._off[i + 1]],
                          self._ub[self._off[i] : self._off[i + 1]])
@@ -614,23 +693,53 @@ class SwitchedProblem:
                 f = np.asarray(b.dynamics(x, th), dtype=float)
             except Exception as exc:  # a user callable: report which one failed
                 raise ProblemDefinitionError(
-                    f"behavior {i} ({b.name}) failed on a state of dimension {n}: {exc}"
+                    f"behavior {i} ({b.name}) failed on a state of dimension {n} ({name}): {exc}"
                 ) from exc
             if f.shape != (n,):
                 raise ProblemDefinitionError(
-                    f"behavior {i} ({b.name}) returned shape {f.shape}; expected ({n},) for the state x0"
+                    f"behavior {i} ({b.name}) returned shape {f.shape}; expected ({n},) for the state {name}"
                 )
-            for label, val, shape in (
-                ("jac_x", b.jac_x(x, th), (n, n)),
-                ("jac_params", b.jac_params(x, th), (n, b.n_params)),
+            for label, fun, shape in (
+                ("jac_x", b.jac_x, (n, n)),
+                ("jac_params", b.jac_params, (n, b.n_params)),
             ):
+                try:
+                    val = fun(x, th)
+                except Exception as exc:
+                    raise ProblemDefinitionError(
+                        f"behavior {i} ({b.name}) {label} failed on a state of dimension {n} ({name}): {exc}"
+                    ) from exc
                 if np.shape(val) != shape:
                     raise ProblemDefinitionError(
                         f"behavior {i} ({b.name}) {label} returned shape {np.shape(val)}; expected {shape}"
                     )
-        if self._compiled is not None:
-            check_model(self._compiled, self, x)
-        self._probed.add(n)
+
+    def _probe_costs(self, x0: np.ndarray, z: np.ndarray, env: Any) -> None:
+        """Check once per state length that the running, terminal and switch costs return numbers.
+
+        Run by :meth:`evaluate` on its first call for each state length, with
+        that call's ``env`` (the costs may need it), at ``x0`` and the
+        parameters in ``z``. A cost that raises here is left to the
+        evaluation, which reports it as it always does.
+        """
+        off = self._off
+        theta = [z[off[i] : off[i + 1]] for i in range(len(self._behaviors))]
+        checks = [(f"the running cost of interval {i}", c.fun, (x0, theta[i], env))
+                  for i, c in enumerate(self._running)]
+        checks.append(("the terminal cost", self._terminal.fun, (x0, env)))
+        checks += [(f"the switch cost of switch {i + 1}", c.fun, (theta[i + 1], theta[i]))
+                   for i, c in enumerate(self._switch)]
+        for what, fun, args in checks:
+            try:
+                val = fun(*args)
+            except Exception:  # not this check's business: the evaluation reports it
+                continue
+            if not _is_number(val):
+                got = f"an array of shape {np.shape(val)}" if isinstance(val, (np.ndarray, list, tuple)) \
+                    else f"a {type(val).__name__}"
+                fun_name = getattr(fun, "__name__", type(fun).__name__)
+                raise ProblemDefinitionError(f"{what} ({fun_name}) returned {got}; it must return a number")
+        self._costs_probed.add(len(x0))
 
     # ------------------------------------------------------------ evaluation
     @property
@@ -649,7 +758,12 @@ class SwitchedProblem:
         ------
         SimulationError
             If a state or cost becomes non-finite.
+        ProblemDefinitionError
+            On the first call for a state length, if a running, terminal or
+            switch cost returns something other than a number (:meth:`_probe_costs`).
         """
+        if len(x0) not in self._costs_probed:
+            self._probe_costs(x0, z, env)
         return evaluate(self, x0, t0, z, env, gradient)
 
     def _prepare(self, x0, t0, theta, tau) -> tuple[np.ndarray, float, np.ndarray]:

@@ -116,9 +116,9 @@ def test_controller_validation():
     with pytest.raises(sqpbmpc.UnknownSolverError):
         MPCController(sc.problem, 0.1, qp_solver="nope")
     ctl = MPCController(sc.problem, 0.1)
-    with pytest.raises(InvalidArgumentError, match="x0"):
+    with pytest.raises(InvalidArgumentError, match=r"^x contains non-finite"):  # step's own names: x, t
         ctl.step([np.nan, 0, 0], 0.0)
-    with pytest.raises(InvalidArgumentError, match="t0"):
+    with pytest.raises(InvalidArgumentError, match=r"^t must be finite"):
         ctl.step(sc.x0, np.inf)
 
 

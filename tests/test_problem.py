@@ -104,7 +104,7 @@ def orbit2():
 @pytest.mark.parametrize(
     "x0, t0, theta, tau, match",
     [
-        ([1.0, 2.0], 0.0, None, None, "behavior 0"),
+        ([1.0, 2.0], 0.0, None, None, r"x0 has 2 components; the problem.s behaviors expect 3"),
         ([np.nan, 0, 0], 0.0, None, None, "x0"),
         ([[0, 0, 0]], 0.0, None, None, "x0"),
         (None, float("inf"), None, None, "t0"),
