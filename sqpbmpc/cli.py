@@ -8,7 +8,7 @@ from typing import Sequence
 
 from . import __version__
 from .exceptions import SQPBMPCError
-from .qp import DEFAULT_QP_SOLVER
+from .qp import DEFAULT_QP_SOLVER, resolve_backend
 
 __all__ = ["main"]
 
@@ -125,7 +125,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .experiments.io import prepare_output_dir
             from .experiments.report import fmt
             from .experiments.runner import run_case, write_case
-            from .qp import resolve_backend
 
             if args.env is not None and args.problem != "navigation":
                 raise SQPBMPCError("--env applies to the navigation problem only")
@@ -146,6 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "reproduce":
             from .experiments.reproduce import reproduce
 
+            resolve_backend(args.qp_solver)  # fail at once, not as 23 failed closed loops
             data = reproduce(args.out, quick=args.quick, qp_solver=args.qp_solver, jobs=args.jobs,
                              force=args.force, echo=_echo)
             held = sum(1 for c in data["claims"] if c["holds"])
@@ -156,7 +156,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         if args.command == "compare":
             from .experiments.compare import compare
-            from .qp import resolve_backend
 
             for name in args.qp_solvers or ():
                 resolve_backend(name)  # a typo fails at once, not as a column of failed runs
@@ -170,7 +169,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         if args.command == "experiment":
             from .experiments.constrained import run_constrained
-            from .qp import resolve_backend
 
             resolve_backend(args.qp_solver)
             rows = run_constrained(args.out, quick=args.quick, qp_solver=args.qp_solver, force=args.force,
@@ -181,7 +179,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         if args.command == "bench":
             from .experiments.performance import run_benchmarks
-            from .qp import resolve_backend
 
             resolve_backend(args.qp_solver)  # fail at once, not after minutes of benchmarks
             if args.out:  # and refuse to overwrite earlier figures before running, not after

@@ -421,7 +421,7 @@ class MPCController:
                        result=result, ok=result is not None, message="; ".join(n for n in notes if n),
                        status=status, faults=tuple(dict.fromkeys(faults)), time=elapsed, env=env)
 
-    def optimize(self, x: np.ndarray, t: float, theta, tau, env: Any, hessian: np.ndarray | None,
+    def _optimize(self, x: np.ndarray, t: float, theta, tau, env: Any, hessian: np.ndarray | None,
                  options: SQPOptions) -> SQPResult:
         """Optimize one step's plan from ``(theta, tau)`` with the controller's :attr:`optimizer`.
 
@@ -436,7 +436,7 @@ class MPCController:
         opts = self.options
         result: SQPResult | None = None
         try:
-            result = self.optimize(x, t, theta_ws, tau_ws, env, B, opts)
+            result = self._optimize(x, t, theta_ws, tau_ws, env, B, opts)
         except ProblemDefinitionError:  # a programming error, not a fault: no retry can repair it
             raise
         except SQPBMPCError as exc:
@@ -456,7 +456,7 @@ class MPCController:
         if math.isfinite(opts.max_time):
             opts = opts.replace(max_time=max(opts.max_time - (time.perf_counter() - tic), 1e-9))
         try:
-            result = self.optimize(x, t, theta_c, tau_c, env, None, opts)
+            result = self._optimize(x, t, theta_c, tau_c, env, None, opts)
         except ProblemDefinitionError:
             raise
         except SQPBMPCError as exc:

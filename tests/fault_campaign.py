@@ -663,7 +663,7 @@ def bad_closed_loop_arguments() -> Record:
 
 
 def bad_config() -> Record:
-    from sqpbmpc.experiments.runner import CaseSpec
+    from sqpbmpc.experiments.cases import Case
 
     rec = Record("bad-config", "Bad input", "experiment settings: reference-problem overrides of the wrong "
                  "kind or unknown, unknown problems, environments, backends, negative N",
@@ -676,8 +676,9 @@ def bad_config() -> Record:
                       (orbit_problem, dict(center=(np.inf, 0.0))), (orbit_problem, dict(n_switches=1.5))]:
         _rejects(rec, lambda b=build, kw=kw: b(**kw), InvalidArgumentError)
     for kw in [dict(problem="mars"), dict(problem="navigation", env="moon"), dict(problem="orbit", env="gap"),
-               dict(problem="orbit", switches=-1), dict(problem="orbit", qp_solver="nope")]:
-        _rejects(rec, lambda kw=kw: CaseSpec(**kw))
+               dict(problem="orbit", switches=-1), dict(problem="orbit", qp_solver=42)]:
+        _rejects(rec, lambda kw=kw: Case(**kw))
+    _rejects(rec, lambda: MPCController(orbit_problem(1).problem, 0.1, qp_solver="nope"))
     return rec
 
 

@@ -11,7 +11,7 @@ import sqpbmpc  # noqa: E402
 from sqpbmpc.problems import navigation_problem, orbit_problem  # noqa: E402
 from sqpbmpc import CompiledModel, ProblemDefinitionError, SimulationError  # noqa: E402
 from sqpbmpc.adjoint import rk4_adjoint  # noqa: E402
-from sqpbmpc.benchmark import time_evaluations  # noqa: E402
+from sqpbmpc.timing import time_evaluations  # noqa: E402
 from sqpbmpc.compiled import _kernels  # noqa: E402
 from sqpbmpc.jit import use_compiled  # noqa: E402
 from sqpbmpc.simulate import rk4_forward  # noqa: E402

@@ -7,7 +7,8 @@ import pytest
 
 import sqpbmpc
 from sqpbmpc import InvalidArgumentError, MPCController, SQPOptions, simulate_closed_loop
-from sqpbmpc.experiments.runner import CaseSpec, run_case
+from sqpbmpc.experiments.cases import Case
+from sqpbmpc.experiments.runner import run_case
 from sqpbmpc.problems import navigation_problem, orbit_problem
 
 
@@ -129,7 +130,7 @@ def _last_window_ok(summary):
 @pytest.mark.slow
 @pytest.mark.parametrize("n", [0, 1, 2, 3])
 def test_orbit_is_reached(n):
-    res = run_case(CaseSpec("orbit", None, n), progress=False)
+    res = run_case(Case("orbit", None, n), progress=False)
     s = res.summary
     assert s["max_constraint_violation"] == 0.0
     assert _last_window_ok(s), s
@@ -140,6 +141,6 @@ def test_orbit_is_reached(n):
 @pytest.mark.parametrize("env", ["forest", "gap", "zigzag"])
 @pytest.mark.parametrize("n", [1, 2, 3, 4])
 def test_navigation_reaches_goal_without_collision(env, n):
-    s = run_case(CaseSpec("navigation", env, n), progress=False).summary
+    s = run_case(Case("navigation", env, n), progress=False).summary
     assert s["max_constraint_violation"] == 0.0
     assert s["reached_goal"] and not s["collision"], s

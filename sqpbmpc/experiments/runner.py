@@ -34,15 +34,14 @@ import numpy as np
 
 from ..closedloop import ClosedLoopLog, simulate_closed_loop
 from ..exceptions import InvalidArgumentError, SQPBMPCError
-from ..qp import DEFAULT_QP_SOLVER, resolve_backend
 from ..result import SQPStatus
-from .cases import DEFAULT_MPC_OPTIONS, Case, build_scenario
+from .cases import Case, build_scenario
 from .io import atomic_savefig, atomic_write_csv, atomic_write_json
 from .methods import StepRecorder, make_controller, make_optimizer, step_record
 from .results import ResultRow, read_results, summary, update_relative_columns, write_results
 
 __all__ = ["CaseResult", "Sweep", "run_case", "run_guarded", "run_cases", "write_case", "step_log",
-           "step_log_path", "failure_row", "STEP_LOG_COLUMNS", "CaseSpec"]
+           "step_log_path", "failure_row", "STEP_LOG_COLUMNS"]
 
 #: The statuses that count as converged (:attr:`sqpbmpc.SQPStatus.converged`).
 _CONVERGED = tuple(int(s) for s in SQPStatus if s.converged)
@@ -50,23 +49,6 @@ _CONVERGED = tuple(int(s) for s in SQPStatus if s.converged)
 STEP_LOG_COLUMNS = ("predicted_cost", "sqp_iters", "nfev", "njev", "solve_time_s", "status", "ok", "kkt_residual",
                     "qp_violation", "plan_violation", "clearance", "step_status", "faults", "success", "nit",
                     "step_time_s", "qp_time_s", "qp_solves", "qp_failures", "max_qp_violation", "message")
-
-
-def CaseSpec(problem: str, env: str | None = None, switches: int = 2, qp_solver: Any = DEFAULT_QP_SOLVER,
-             overrides: Any = (), options=DEFAULT_MPC_OPTIONS, duration: float | None = None) -> Case:
-    """A :class:`~sqpbmpc.experiments.cases.Case` of the SQP, with its QP backend checked at once.
-
-    The name of the case type before there was one; kept for the callers that
-    still use it. Prefer :class:`~sqpbmpc.experiments.cases.Case`.
-
-    Raises
-    ------
-    InvalidArgumentError
-        For an invalid case; :class:`~sqpbmpc.UnknownSolverError` for a backend that is not installed.
-    """
-    case = Case(problem, env, switches, qp_solver, overrides, options, duration)
-    resolve_backend(case.qp_solver)
-    return case
 
 
 @dataclass
