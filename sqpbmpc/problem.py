@@ -714,19 +714,26 @@ class SwitchedProblem:
                         f"behavior {i} ({b.name}) {label} returned shape {np.shape(val)}; expected {shape}"
                     )
 
-    def _probe_costs(self, x0: np.ndarray, z: np.ndarray, env: Any) -> None:
+    def _probe_costs(self, x0: np.ndarray, t0: float, z: np.ndarray, env: Any) -> None:
         """Check once per state length that the running, terminal and switch costs return numbers.
 
         Run by :meth:`evaluate` on its first call for each state length, with
         that call's ``env`` (the costs may need it), at ``x0`` and the
-        parameters in ``z``. A cost that raises here is left to the
-        evaluation, which reports it as it always does.
+        parameters in ``z`` (costs that are ``time_dependent`` get the time
+        the evaluation gives them: ``t0``, and ``t0 + horizon`` for the
+        terminal cost). A cost that raises here is left to the evaluation,
+        which reports it as it always does.
         """
         off = self._off
         theta = [z[off[i] : off[i + 1]] for i in range(len(self._behaviors))]
-        checks = [(f"the running cost of interval {i}", c.fun, (x0, theta[i], env))
+
+        def timed(cost, t):
+            return (t,) if getattr(cost, "time_dependent", False) else ()
+
+        checks = [(f"the running cost of interval {i}", c.fun, (x0, theta[i], env) + timed(c, t0))
                   for i, c in enumerate(self._running)]
-        checks.append(("the terminal cost", self._terminal.fun, (x0, env)))
+        checks.append(("the terminal cost", self._terminal.fun,
+                       (x0, env) + timed(self._terminal, t0 + self._horizon)))
         checks += [(f"the switch cost of switch {i + 1}", c.fun, (theta[i + 1], theta[i]))
                    for i, c in enumerate(self._switch)]
         for what, fun, args in checks:
@@ -763,7 +770,7 @@ class SwitchedProblem:
             switch cost returns something other than a number (:meth:`_probe_costs`).
         """
         if len(x0) not in self._costs_probed:
-            self._probe_costs(x0, z, env)
+            self._probe_costs(x0, t0, z, env)
         return evaluate(self, x0, t0, z, env, gradient)
 
     def _prepare(self, x0, t0, theta, tau) -> tuple[np.ndarray, float, np.ndarray]:

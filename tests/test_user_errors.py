@@ -132,6 +132,24 @@ def test_terminal_and_switch_costs_returning_non_numbers():
         Q.cost([0.0], 0.0, [[1.0], [1.0]], [0.5])
 
 
+def test_a_time_dependent_cost_is_probed_with_its_time():
+    class TimedCost(sqpbmpc.RunningCost):
+        time_dependent = True
+
+    seen = []
+
+    def vector_in_time(x, th, env, t):
+        seen.append(t)
+        return np.array([t, t])
+
+    b = Behavior(lambda x, th: -x, 0)
+    P = SwitchedProblem([b], TimedCost(vector_in_time), lambda x, e: 0.0, 1.0)
+    with _raises(ProblemDefinitionError, ValueError, r"^the running cost of interval 0 \(vector_in_time\) returned "
+                                                     r"an array of shape \(2,\)"):
+        P.cost([1.0], 2.5, [[]], [])
+    assert seen == [2.5]
+
+
 def test_a_cost_that_raises_is_still_reported_by_the_evaluation():
     b = Behavior(lambda x, th: -x, 0)
     P = SwitchedProblem([b], lambda x, th, e: e["weight"] * float(x @ x), lambda x, e: 0.0, 1.0)
