@@ -24,7 +24,6 @@ from .checks import DerivativeCheck, check_derivatives
 from .exceptions import (
     InvalidArgumentError,
     ProblemDefinitionError,
-    QPSolverError,
     SimulationError,
     SQPBMPCError,
     UnknownSolverError,
@@ -82,7 +81,6 @@ __all__ = [
     "ProblemDefinitionError",
     "InvalidArgumentError",
     "SimulationError",
-    "QPSolverError",
     "UnknownSolverError",
     "__version__",
 ]

@@ -22,7 +22,6 @@ __all__ = [
     "ProblemDefinitionError",
     "InvalidArgumentError",
     "SimulationError",
-    "QPSolverError",
     "UnknownSolverError",
 ]
 
@@ -64,17 +63,6 @@ class SimulationError(SQPBMPCError, FloatingPointError):
         super().__init__(message)
         self.interval = interval
         self.time = time
-
-
-class QPSolverError(SQPBMPCError, RuntimeError):
-    """A QP backend failed (raised, reported no solution, or returned non-finite values).
-
-    The SQP recovers every backend failure itself (the fallback backends, then a
-    projected-gradient step) and counts it in :attr:`SQPResult.qp_failures
-    <sqpbmpc.SQPResult.qp_failures>`, so it does not raise this; it is the error
-    for code that needs a QP solution and has no such recovery (a callable
-    backend may raise it too).
-    """
 
 
 class UnknownSolverError(SQPBMPCError, ValueError):

@@ -54,7 +54,6 @@ from sqpbmpc import (
     InvalidArgumentError,
     MPCController,
     ProblemDefinitionError,
-    QPSolverError,
     RunningCost,
     SimulationError,
     SQPBMPCError,
@@ -508,7 +507,7 @@ def _reversed_tau(real, *a, **k):
 
 
 def _raising(real, *a, **k):
-    raise QPSolverError("injected: the SQP failed")
+    raise SQPBMPCError("injected: the SQP failed")
 
 
 # ---------------------------------------------------------------------------- bad inputs
@@ -885,7 +884,7 @@ CAMPAIGN: dict[str, Callable[[], Record]] = {
     "sqp-infeasible-plan": _sqp_entry("sqp-infeasible-plan", "the SQP returns switch times out of order and "
                                       "before the horizon (an internal bug)", "invalid-plan; discarded, held",
                                       _reversed_tau, "invalid-plan"),
-    "sqp-raises": _sqp_entry("sqp-raises", "the SQP raises a library error (QPSolverError) on every call",
+    "sqp-raises": _sqp_entry("sqp-raises", "the SQP raises a library error (SQPBMPCError) on every call",
                              "sqp-error after a cold restart; held: the previous plan, shifted", _raising,
                              "sqp-error"),
     "bad-problem-definition": bad_problem_definitions,

@@ -109,3 +109,15 @@ def test_no_import_cycles_between_library_modules():
             visit(v)
     assert "sqpbmpc.problem" in graph["sqpbmpc.sqp"]
     assert not cycles, f"import cycles: {cycles}"
+
+
+def test_every_library_exception_is_raised_somewhere():
+    from sqpbmpc import exceptions
+
+    raised = set()
+    for path in _modules().values():
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Raise) and isinstance(node.exc, ast.Call) and isinstance(node.exc.func, ast.Name):
+                raised.add(node.exc.func.id)
+    assert "InvalidArgumentError" in raised
+    assert not set(exceptions.__all__) - raised, "defined but never raised"

@@ -186,7 +186,7 @@
      - invalid-plan; discarded, held
      - survived
    * - SQP result
-     - the SQP raises a library error (QPSolverError) on every call (``sqp-raises``)
+     - the SQP raises a library error (SQPBMPCError) on every call (``sqp-raises``)
      - 6
      - 0
      - 0
@@ -259,10 +259,10 @@
      - survived
    * - Bad input
      - experiment settings: reference-problem overrides of the wrong kind or unknown, unknown problems, environments, backends, negative N (``bad-config``)
-     - 17
+     - 18
      - 0
      - 0
-     - 17
+     - 18
      - -
      - InvalidArgumentError with a message
      - survived
@@ -303,4 +303,4 @@
      - refused (exit status 2, one line); the results untouched
      - survived
 
-32 faults and bad inputs, 339 tries in all; 32 of 32 survived.
+32 faults and bad inputs, 340 tries in all; 32 of 32 survived.
