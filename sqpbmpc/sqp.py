@@ -32,6 +32,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ._validation import check_callable, non_negative_float
 from .adjoint import nonlinear_constraints
 from .evaluation import Evaluation
 from .exceptions import InvalidArgumentError, SimulationError
@@ -132,11 +133,8 @@ def solve_sqp(
     x0 = problem.validate_state(x0)
     lay = problem.layout
     N, H = lay.n_switches, problem.horizon
-    try:
-        min_first_interval = float(min_first_interval)
-    except (TypeError, ValueError) as exc:
-        raise InvalidArgumentError(f"min_first_interval must be a number, got {min_first_interval!r}") from exc
-    if not (0.0 <= min_first_interval <= H):
+    min_first_interval = non_negative_float(min_first_interval, "min_first_interval", InvalidArgumentError)
+    if not min_first_interval <= H:
         raise InvalidArgumentError(f"min_first_interval must lie in [0, horizon = {H}], got {min_first_interval}")
     theta_flat = problem.validate_theta(theta0)
     try:
@@ -148,8 +146,7 @@ def solve_sqp(
     start = np.concatenate((theta_flat, tau_arr - t0))
     if isinstance(hessian, SQPResult):
         hessian = hessian.hessian
-    if callback is not None and not callable(callback):
-        raise InvalidArgumentError(f"callback must be callable, got {type(callback).__name__}")
+    check_callable(callback, "callback", InvalidArgumentError, optional=True)
     n = start.size
     if hessian is not None:
         try:
