@@ -466,9 +466,25 @@ def _in_place_adapters(rhs, jac):
     return rhs_in_place, jac_in_place
 
 
+def _inlined(fun):
+    """``fun`` compiled again from its Python source to be inlined into the kernels (``fun`` if it has none).
+
+    A call through an inlined adapter to a function that is not inlined costs
+    reference counting of every array argument at every RK4 stage (a third
+    more time for the orbit problem's adjoint); inlining the function itself
+    into the adapter avoids it, with the same operations.
+    """
+    py_func = getattr(fun, "py_func", None)
+    if py_func is None:
+        return fun
+    opts = {k: v for k, v in getattr(fun, "targetoptions", {}).items() if k in ("error_model", "fastmath", "boundscheck")}
+    return require_numba().njit(inline="always", **opts)(py_func)
+
+
 def _timed_adapters(rhs, jac):
     """The kernels' timed interface for an in-place model without time (``t`` ignored, ``L_t = 0``)."""
     numba = require_numba()
+    rhs, jac = _inlined(rhs), _inlined(jac)
 
     @numba.njit(inline="always", **JIT_OPTIONS)
     def rhs_timed(i, t, x, th, env, f_out):
