@@ -106,7 +106,8 @@ def _kernels():
     lookup on every call, and inlining lets the model's functions be called directly.
     """
     numba = require_numba()
-    return numba.njit(inline="always", **JIT_OPTIONS)(rk4_forward), numba.njit(inline="always", **JIT_OPTIONS)(rk4_adjoint)
+    inline = numba.njit(inline="always", **JIT_OPTIONS)
+    return inline(rk4_forward), inline(rk4_adjoint)
 
 
 def _c_float(a) -> np.ndarray:
@@ -236,7 +237,7 @@ class CompiledModel:
 
     def rhs_values(self, i: int, x: np.ndarray, theta: np.ndarray, env: np.ndarray,
                    t: float = 0.0) -> tuple[np.ndarray, float]:
-        """``(f, L)`` of interval ``i`` (at time ``t``), whichever the form of ``rhs`` (new arrays; for checks and tests)."""
+        """``(f, L)`` of interval ``i`` at time ``t``, whichever the form of ``rhs`` (new arrays; for checks, tests)."""
         x, theta, env = _c_float(x), _c_float(theta), _c_float(env)
         if not self._in_place:
             f, L = self._rhs(int(i), x, theta, env)
@@ -403,7 +404,7 @@ class PythonModel:
             raise SimulationError(f"interval {i} ({b.name}) raised {exc!r}", interval=i) from exc
 
     def jac(self, i, t, x, th, env, fx, fp, lx, lp, ft):
-        """Write :math:`f_x, f_\\theta, L_x, L_\\theta, f_t` of interval ``i`` into the given arrays; return :math:`L_t`."""
+        """Write :math:`f_x, f_\\theta, L_x, L_\\theta, f_t` of interval ``i`` into the arrays; return :math:`L_t`."""
         b = self._behaviors[i]
         c = self._running[i]
         try:
@@ -477,7 +478,8 @@ def _inlined(fun):
     py_func = getattr(fun, "py_func", None)
     if py_func is None:
         return fun
-    opts = {k: v for k, v in getattr(fun, "targetoptions", {}).items() if k in ("error_model", "fastmath", "boundscheck")}
+    keep = ("error_model", "fastmath", "boundscheck")
+    opts = {k: v for k, v in getattr(fun, "targetoptions", {}).items() if k in keep}
     return require_numba().njit(inline="always", **opts)(py_func)
 
 

@@ -112,7 +112,7 @@ import sys
 import tempfile
 import types
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 import sympy as sp
@@ -175,6 +175,7 @@ class EnvSum(sp.Expr):
     is_real = True
 
     def __new__(cls, inner, width):
+        """The sum of ``inner`` (in the canonical row symbols) over rows of width ``width``; 0 for ``inner = 0``."""
         inner = sp.sympify(inner)
         width = sp.Integer(width)
         if inner.has(EnvSum):
@@ -200,6 +201,7 @@ class EnvSum(sp.Expr):
 
     @property
     def free_symbols(self) -> set:
+        """The summand's free symbols but the row symbols, which the sum binds."""
         return self.inner.free_symbols - set(self.row_symbols)
 
     def _eval_derivative(self, s):
@@ -340,7 +342,9 @@ class _Spec:
             canon.append(ce)
         sums = [s for e in canon for s in e.atoms(EnvSum)]
         if sums and kind not in ("running", "terminal"):
-            raise ProblemDefinitionError(f"{what}: environment data (env_sum) can only enter running and terminal costs")
+            raise ProblemDefinitionError(
+                f"{what}: environment data (env_sum) can only enter running and terminal costs"
+            )
         widths = {s.width for s in sums}
         if len(widths) > 1:
             raise ProblemDefinitionError(f"{what}: env_sum rows of different widths {sorted(widths)}; the "
@@ -355,7 +359,7 @@ class _Spec:
         self.width = widths.pop() if widths else 0
         self.timed = timed
         self.key = _digest(kind, self.n, self.p, len(prev), *(sp.srepr(e) for e in canon))
-        self._derivs = None
+        self._derivs: dict[str, sp.Matrix] | None = None
 
     def derivatives(self) -> dict[str, sp.Matrix]:
         """The expressions and their derivatives as matrices, by name (computed once)."""
@@ -745,19 +749,20 @@ def _load(key: str, kind: str, make_source) -> types.ModuleType:
         filename, body, status = f"<{name}>", make_source(cache=False), "memory"
     else:
         path = folder / f"{name}.py"
-        body = _read_verified(path, key)
+        filename = str(path)
+        verified = _read_verified(path, key)
         status = "loaded"
-        if body is None:
+        if verified is None:
             status = "rebuilt" if path.exists() else "built"
-            body = make_source(cache=True)
+            verified = make_source(cache=True)
             try:
-                _write_atomic(path, key, body)
-            except OSError:
-                path, status, body = None, "memory", make_source(cache=False)
-        filename = f"<{name}>" if path is None else str(path)
+                _write_atomic(path, key, verified)
+            except OSError:  # a full or read-only disk: this process only
+                filename, status, verified = f"<{name}>", "memory", make_source(cache=False)
+        body = verified
     mod = types.ModuleType(name)
     mod.__file__ = filename
-    mod.__sqpbmpc_cache__ = status
+    vars(mod)["__sqpbmpc_cache__"] = status  # how it was obtained (see cache_info)
     sys.modules[name] = mod  # numba's cache finds a function's module by its name
     # The body starts on the file's fifth line: keep the line numbers of tracebacks and of numba's cache.
     exec(compile("\n" * 4 + body, filename, "exec"), mod.__dict__)
@@ -867,7 +872,7 @@ class SymbolicBehavior(Behavior):
 
 
 class SymbolicRunningCost(RunningCost):
-    r"""A :class:`~sqpbmpc.RunningCost` :math:`L(x, \theta, O)` defined by a SymPy expression (see :func:`running_cost`)."""
+    r"""A :class:`~sqpbmpc.RunningCost` :math:`L(x, \theta, O)` from a SymPy expression (see :func:`running_cost`)."""
 
     __slots__ = ("_spec", "_plain", "_expr")
 
@@ -919,7 +924,7 @@ class SymbolicRunningCost(RunningCost):
 
 
 class SymbolicTerminalCost(TerminalCost):
-    r"""A :class:`~sqpbmpc.TerminalCost` :math:`\Psi(x, O)` defined by a SymPy expression (see :func:`terminal_cost`)."""
+    r"""A :class:`~sqpbmpc.TerminalCost` :math:`\Psi(x, O)` from a SymPy expression (see :func:`terminal_cost`)."""
 
     __slots__ = ("_spec", "_plain", "_expr")
 
@@ -955,7 +960,10 @@ class SymbolicTerminalCost(TerminalCost):
 
 
 class SymbolicSwitchCost(SwitchCost):
-    r"""A :class:`~sqpbmpc.SwitchCost` :math:`\Phi(\theta_i, \theta_{i-1})` defined by a SymPy expression (see :func:`switch_cost`)."""
+    r"""A :class:`~sqpbmpc.SwitchCost` :math:`\Phi(\theta_i, \theta_{i-1})` from a SymPy expression.
+
+    See :func:`switch_cost`.
+    """
 
     __slots__ = ("_spec", "_plain", "_expr")
 
@@ -1174,7 +1182,8 @@ def compiled_model(behaviors: Sequence[SymbolicBehavior], running_costs, name: s
     if len(widths) > 1:
         raise ProblemDefinitionError(f"the running costs sum over environment rows of widths {sorted(widths)}")
     width = widths.pop() if widths else 0
-    pairs, cases = [], []
+    pairs: list[tuple[_Spec, _Spec]] = []
+    cases: list[int] = []
     index: dict[tuple[str, str], int] = {}
     for b, c in zip(behaviors, running_costs):
         k = (b._spec.key, c._spec.key)

@@ -37,14 +37,15 @@ def _arc():
 
 def _homing():
     """A second behavior: constant speed, turning towards the origin with gain w."""
-    return symbolic.behavior(STATE, [v, w], [v * sp.cos(h), v * sp.sin(h), w * (x * sp.sin(h) - y * sp.cos(h))],
-                             name="homing")
+    f = [v * sp.cos(h), v * sp.sin(h), w * (x * sp.sin(h) - y * sp.cos(h))]
+    return symbolic.behavior(STATE, [v, w], f, name="homing")
 
 
 def _nav_cost():
     return symbolic.running_cost(
         STATE, [v, w],
-        (v - 1) ** 2 / 2 + w ** 2 / 4 + RHO3 * symbolic.env_sum((ox, oy), sp.exp(-RHO4 * ((x - ox) ** 2 + (y - oy) ** 2))),
+        (v - 1) ** 2 / 2 + w ** 2 / 4
+        + RHO3 * symbolic.env_sum((ox, oy), sp.exp(-RHO4 * ((x - ox) ** 2 + (y - oy) ** 2))),
     )
 
 
@@ -54,7 +55,8 @@ def _rich_behavior():
     f = [
         a * sp.tanh(y) + sp.atan2(y, x + 3) + sp.sqrt(x ** 2 + 1) * sp.exp(-h ** 2),
         b * sp.log(2 + sp.sin(x) ** 2) + sp.Abs(x - 10) + sp.Max(y, -20) + sp.cosh(h / 3) ** sp.Rational(3, 2),
-        sp.Piecewise((a * x ** 2, x < -10), (a * sp.asinh(x) + b / (2 + y ** 2), True)) + sp.Min(h, 20) * sp.acos(sp.tanh(b) / 2),
+        sp.Piecewise((a * x ** 2, x < -10), (a * sp.asinh(x) + b / (2 + y ** 2), True))
+        + sp.Min(h, 20) * sp.acos(sp.tanh(b) / 2),
     ]
     return symbolic.behavior(STATE, [a, b], f, name="rich"), (a, b)
 
@@ -86,7 +88,7 @@ def test_behavior_jacobians_are_exact(make, rng):
         checks = sqpbmpc.check_derivatives(beh, xx, th)
         assert len(checks) == 2
         assert all(c.ok(1e-8) for c in checks), [str(c) for c in checks]
-        fd_x = np.column_stack([central_fd(lambda z: beh.dynamics(z, th)[i], xx) for i in range(3)]).T
+        fd_x = np.array([central_fd(lambda z, i=i, th=th: beh.dynamics(z, th)[i], xx) for i in range(3)])
         np.testing.assert_allclose(beh.jac_x(xx, th), fd_x, rtol=1e-6, atol=1e-6)
 
 
@@ -184,7 +186,8 @@ def test_compiled_kernels_equal_the_plain_functions(rng):
             f, L = model.rhs_values(i, xx, th, env)
             fx, fp, lx, lp = model.jac_values(i, xx, th, env)
             for got, want in ((f, b.dynamics(xx, th)), (L, c.fun(xx, th, env)), (fx, b.jac_x(xx, th)),
-                              (fp, b.jac_params(xx, th)), (lx, c.grad_x(xx, th, env)), (lp, c.grad_params(xx, th, env))):
+                              (fp, b.jac_params(xx, th)), (lx, c.grad_x(xx, th, env)),
+                              (lp, c.grad_params(xx, th, env))):
                 want = np.asarray(want, dtype=float)
                 np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(want).max()))
 
@@ -448,7 +451,7 @@ def test_time_dependent_gradient_matches_finite_differences(compiled, rng):
         J, g = P.gradient(x0, t0, theta, tau)
         grad = np.concatenate(g.theta + [g.tau])
         z = np.concatenate((P.layout.pack_theta(theta), tau - t0))
-        fd = central_fd(lambda q: P.evaluate(x0, t0, q).fun, z, h=1e-5)
+        fd = central_fd(lambda q, t0=t0: P.evaluate(x0, t0, q).fun, z, h=1e-5)
         assert np.max(np.abs(grad - fd)) <= 1e-6 * max(1.0, np.abs(fd).max()), (grad, fd)
         # The terminal cost is evaluated at the end of the horizon.
         traj = P.simulate(x0, t0, theta, tau)
@@ -492,7 +495,8 @@ def test_hand_written_timed_model_and_the_old_forms():
     with pytest.raises(ProblemDefinitionError, match="in place"):
         sqpbmpc.CompiledModel(rhs, jac, time=True)
     P1 = SwitchedProblem([beh, beh], cost, lambda s, e: s[0] ** 2, 2.0, compiled=hand)
-    P2 = SwitchedProblem([beh, beh], cost, lambda s, e: s[0] ** 2, 2.0, compiled=symbolic.compiled_model([beh] * 2, cost))
+    P2 = SwitchedProblem([beh, beh], cost, lambda s, e: s[0] ** 2, 2.0,
+                         compiled=symbolic.compiled_model([beh] * 2, cost))
     J1, g1 = P1.gradient([0.5], 0.4, [[0.3], [-0.2]], [1.1])
     J2, g2 = P2.gradient([0.5], 0.4, [[0.3], [-0.2]], [1.1])
     assert J1 == pytest.approx(J2, rel=1e-13)
