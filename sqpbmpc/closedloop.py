@@ -33,6 +33,10 @@ from .simulate import rk4_step
 
 __all__ = ["ClosedLoopLog", "simulate_closed_loop"]
 
+_EPS = float(np.finfo(float).eps)
+#: Relative slack, in ulps, of the count of whole control periods in a duration.
+_PERIOD_ULPS = 4.0
+
 
 @dataclass
 class ClosedLoopLog:
@@ -103,7 +107,10 @@ def simulate_closed_loop(controller: MPCController, x0, t0: float, duration: flo
     t0 : float
         Initial time.
     duration : float
-        Length of the run (s).
+        Length of the run (s). The run covers the whole control periods that
+        fit in it, ``floor(duration / dt)`` up to a relative slack of a few
+        ulps (so ``20.0`` with ``dt = 0.1`` is 200 steps and ``0.25`` is 2);
+        it must cover at least one.
     sense : callable
         ``sense(x) -> env``, read at every step.
     clearance : callable, optional
@@ -122,6 +129,14 @@ def simulate_closed_loop(controller: MPCController, x0, t0: float, duration: flo
     Returns
     -------
     ClosedLoopLog
+
+    Raises
+    ------
+    InvalidArgumentError
+        For a bad argument, among them a duration shorter than one control
+        period (or not finite).
+    SimulationError
+        If the true plant becomes non-finite under the applied plan.
     """
     if not isinstance(controller, MPCController):
         raise InvalidArgumentError("controller must be an MPCController")
@@ -134,7 +149,8 @@ def simulate_closed_loop(controller: MPCController, x0, t0: float, duration: flo
         robot_radius = float(robot_radius)
     except (TypeError, ValueError) as exc:
         raise InvalidArgumentError(f"duration and robot_radius must be numbers: {exc}") from exc
-    n_steps = int(round(duration / dt)) if math.isfinite(duration) else 0
+    # Whole control periods only; the few ulps of slack make 0.3 / 0.1 = 2.9999999999999996 three periods.
+    n_steps = math.floor(duration / dt * (1.0 + _PERIOD_ULPS * _EPS)) if math.isfinite(duration) else 0
     if n_steps < 1:
         raise InvalidArgumentError(f"duration must cover at least one control period, got {duration}")
     substeps = positive_int(substeps, "substeps", InvalidArgumentError)

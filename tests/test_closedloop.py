@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -213,9 +215,16 @@ def test_bad_arguments_are_rejected(kwargs, match):
         simulate_closed_loop(**args)
 
 
-@pytest.mark.xfail(strict=True, reason="library bug: the number of steps is round(duration / dt), so a duration "
-                   "of 0.06 with dt = 0.1 runs one full period (0.1 s) instead of raising 'duration must cover at "
-                   "least one control period'")
-def test_duration_between_half_and_one_period_is_rejected():
+@pytest.mark.parametrize("duration", [0.06, 0.099, 0.1 * (1 - 1e-12)])
+def test_duration_between_half_and_one_period_is_rejected(duration):
     with pytest.raises(InvalidArgumentError, match="duration must cover at least one control period"):
-        simulate_closed_loop(_ctl(), [0.0, 0.0], 0.0, 0.06)
+        simulate_closed_loop(_ctl(), [0.0, 0.0], 0.0, duration)
+
+
+@pytest.mark.parametrize("duration, n", [(0.1, 1), (0.15, 1), (0.25, 2), (0.3, 3), (0.39, 3), (0.7, 7),
+                                         (1.0 - 1e-9, 9), (20.0, 200)])
+def test_the_run_covers_the_whole_periods_that_fit_in_the_duration(duration, n):
+    """floor(duration / dt), with a few ulps of slack: 0.3 / 0.1 = 2.9999999999999996 is three periods."""
+    assert (duration, n) != (0.3, 3) or math.floor(duration / DT) == 2  # the case the slack is for
+    log = simulate_closed_loop(_ctl(), [0.0, 0.0], 0.0, duration, substeps=1, keep_plans=False)
+    assert len(log.rows) == n and log.t[-1] == pytest.approx(n * DT, abs=1e-12) and log.t[-1] <= duration + 1e-12
