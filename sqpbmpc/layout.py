@@ -8,7 +8,7 @@ variables well scaled whatever the absolute time of an MPC step.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
@@ -27,9 +27,25 @@ class Layout:
     ----------
     n_params : tuple of int
         Number of parameters of each of the ``N + 1`` intervals.
+
+    Attributes
+    ----------
+    n_theta : int
+        Total number of behavior parameters.
+    offsets : ndarray of int64, shape (N + 2,)
+        Start of each interval's parameters in ``z`` (read-only).
     """
 
     n_params: tuple[int, ...]
+    # Derived once: every evaluation reads them.
+    n_theta: int = field(init=False, repr=False, compare=False)
+    offsets: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        off = np.concatenate(([0], np.cumsum(self.n_params, dtype=np.int64))).astype(np.int64)
+        off.setflags(write=False)
+        object.__setattr__(self, "n_theta", int(off[-1]))
+        object.__setattr__(self, "offsets", off)
 
     @property
     def n_intervals(self) -> int:
@@ -42,19 +58,9 @@ class Layout:
         return len(self.n_params) - 1
 
     @property
-    def n_theta(self) -> int:
-        """Total number of behavior parameters."""
-        return int(sum(self.n_params))
-
-    @property
     def size(self) -> int:
         """Length of ``z``."""
         return self.n_theta + self.n_switches
-
-    @property
-    def offsets(self) -> np.ndarray:
-        """Start of each interval's parameters in ``z`` (length ``N + 2``)."""
-        return np.concatenate(([0], np.cumsum(self.n_params))).astype(np.int64)
 
     @property
     def tau_slice(self) -> slice:
