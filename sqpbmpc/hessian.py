@@ -19,10 +19,22 @@ Procedure 18.2) replaces :math:`y` by
 which stays symmetric positive definite. The initial matrix is diagonal,
 :math:`B_0 = \gamma\, \mathrm{diag}(1/D_j^2)`, with :math:`D_j` a typical scale of
 variable :math:`j` (its bound range, or the horizon for switch times), since
-``z`` mixes seconds and parameter units; before the first update it is
-rescaled so that it matches the observed curvature along :math:`s`,
-:math:`\gamma \leftarrow r^T r / s^T r` in the scaled variables (Nocedal & Wright
-eq. 6.20).
+``z`` mixes seconds and parameter units. At the first pair after a start or
+a reset it is rescaled so that it matches the observed curvature along
+:math:`s` (Shanno-Phua; Nocedal & Wright eq. 6.20), in the scaled variables
+:math:`\hat s = s / D`, :math:`\hat y = D\, y`:
+
+.. math::
+
+    \gamma \leftarrow \hat y^T \hat y / \hat s^T \hat y
+    \quad (\text{clipped to } [10^{-8}, 10^{8}]), \qquad \text{if } \hat s^T \hat y > 0 .
+
+The raw :math:`y` is used, not the damped :math:`r`: :math:`r` depends on the
+matrix being scaled, so the scaling must come first (and with
+:math:`\hat s^T \hat y \le 0` there is no curvature to match, :math:`\gamma`
+is kept). The rescaled diagonal is committed only together with an accepted
+update: a pair whose update is rejected leaves both :math:`\gamma` and
+:math:`B` as they were.
 
 Directions in which the cost does not change at all (the parameters of a
 zero-length interval, the scaling symmetry of the orbit field) see
@@ -122,23 +134,42 @@ class DampedBFGS:
         self.n_resets += 1
 
     def update(self, s: np.ndarray, y: np.ndarray) -> bool:
-        """Apply one damped update; returns False if the pair was skipped.
+        """Apply one damped update of ``B`` with the pair ``(s, y)``.
 
-        A pair is skipped when the step is zero or the data are not finite.
+        At the first pair after a start or a reset, the diagonal is first
+        rescaled by Shanno-Phua (module docstring); the new ``gamma`` and the
+        updated ``B`` are committed together, or neither is.
+
+        Parameters
+        ----------
+        s : ndarray
+            Step :math:`z_{k+1} - z_k`.
+        y : ndarray
+            Gradient change :math:`g_{k+1} - g_k`.
+
+        Returns
+        -------
+        bool
+            True if ``B`` was updated. False in two cases: the pair was
+            skipped (a zero step or non-finite data; ``B``, ``gamma`` and
+            the counters unchanged), or the update was rejected (no positive
+            curvature :math:`s^T B s` or a non-finite result) and ``B`` was
+            reset to the scaled diagonal with the current ``gamma``
+            (``n_resets`` counts these; the next pair rescales again).
         """
         s = np.ascontiguousarray(s, dtype=float)
         y = np.ascontiguousarray(y, dtype=float)
+        B, gamma = self.B, self.gamma
         if self._fresh:
             if not (np.all(np.isfinite(s)) and np.all(np.isfinite(y))) or not np.any(s):
                 return False
-            # Shanno-Phua: match the diagonal's scale to the curvature along s.
+            # Shanno-Phua: match the diagonal's scale to the curvature along s (a candidate until accepted).
             ss, ys = s / self.scale, y * self.scale
             sy = ss @ ys
             if sy > 0.0:
-                self.gamma = float(np.clip((ys @ ys) / sy, 1e-8, 1e8))
-                self.B = self.initial()
-            self._fresh = False
-        Bn, code = _damped_update(np.ascontiguousarray(self.B), s, y, self.eta, self.max_condition)
+                gamma = float(np.clip((ys @ ys) / sy, 1e-8, 1e8))
+                B = np.diag(gamma / self.scale**2)
+        Bn, code = _damped_update(np.ascontiguousarray(B), s, y, self.eta, self.max_condition)
         if code == _SKIPPED:
             return False
         if code == _RESET:
@@ -146,6 +177,6 @@ class DampedBFGS:
             return False
         self.n_damped += bool(code & _DAMPED)
         self.n_floored += bool(code & _FLOORED)
-        self.B = Bn
+        self.gamma, self.B, self._fresh = gamma, Bn, False
         self.n_updates += 1
         return True

@@ -179,14 +179,30 @@ def test_non_finite_update_resets_to_the_scaled_diagonal(rng):
     assert H.gamma == pytest.approx((ys @ ys) / (ss @ ys), rel=1e-14)
 
 
-@pytest.mark.xfail(strict=True, reason="library bug: a pair rejected as non-finite still sets gamma (to its "
-                   "1e8 clip) when it is the first pair after a start or a reset")
-def test_rejected_first_pair_does_not_change_the_scaling():
+# The candidate gamma is the 1e8 clip (y^T y overflows), or NaN (s^T y overflows too: inf / inf).
+@pytest.mark.parametrize("s, y", [([1.0, 1.0, 0.0], [1e200, 1e200, 0.0]), ([1e10, 1e10, 0.0], [1e300, 1e300, 0.0])])
+def test_rejected_first_pair_does_not_change_the_scaling(s, y):
+    """A finite first pair whose update overflows: gamma and B as before (gamma and B commit together)."""
     scale = np.array([0.5, 2.0, 3.0])
     H = sqpbmpc.DampedBFGS(scale, gamma=1.0)
     with np.errstate(over="ignore", invalid="ignore"):
-        assert H.update(np.array([1.0, 1.0, 0.0]), np.array([1e200, 1e200, 0.0])) is False
+        assert H.update(np.array(s), np.array(y)) is False
+    assert H.gamma == 1.0 and H.n_updates == 0 and H.n_resets == 1
     np.testing.assert_array_equal(H.B, np.diag(1.0 / scale**2))
+    # Still fresh: the next good pair applies the Shanno-Phua rescaling.
+    s, y = np.array([0.2, 0.1, 0.4]), np.array([3.0, 0.2, 0.1])
+    ss, ys = s / scale, y * scale
+    assert H.update(s, y) is True
+    assert H.gamma == pytest.approx((ys @ ys) / (ss @ ys), rel=1e-14)
+
+
+def test_skipped_first_pair_changes_nothing():
+    scale = np.array([0.5, 2.0, 3.0])
+    H = sqpbmpc.DampedBFGS(scale, gamma=2.0)
+    for s, y in ((np.zeros(3), np.ones(3)), (np.ones(3), np.array([1.0, np.nan, 0.0]))):
+        assert H.update(s, y) is False
+    assert H.gamma == 2.0 and H.n_updates == H.n_resets == 0
+    np.testing.assert_array_equal(H.B, np.diag(2.0 / scale**2))
 
 
 def test_initial_matrix_is_the_scaled_diagonal():
