@@ -111,9 +111,46 @@ class Layout:
         return [np.array(z[off[i] : off[i + 1]], dtype=float) for i in range(self.n_intervals)]
 
     def pack(self, theta: Sequence[np.ndarray], s: np.ndarray) -> np.ndarray:
-        """``z`` from parameter vectors and relative switch times."""
-        return np.concatenate((self.pack_theta(theta), np.asarray(s, dtype=float)))
+        """``z`` from parameter vectors and relative switch times.
+
+        Parameters
+        ----------
+        theta : sequence of N + 1 array_like
+            Parameters of every interval (checked by :meth:`pack_theta`).
+        s : array_like, shape (N,)
+            Switch times relative to the start of the horizon.
+
+        Returns
+        -------
+        ndarray, shape (size,)
+
+        Raises
+        ------
+        InvalidArgumentError
+            If ``theta`` is malformed (see :meth:`pack_theta`), or ``s`` is not
+            a vector of ``N`` finite numbers.
+        """
+        flat = self.pack_theta(theta)
+        s = float_vector(s, "s", InvalidArgumentError)
+        if s.shape != (self.n_switches,):
+            raise InvalidArgumentError(
+                f"s has length {s.shape[0]}; expected length {self.n_switches} (the relative switch times, "
+                f"N = {self.n_switches})"
+            )
+        return np.concatenate((flat, s))
 
     def unpack(self, z: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
-        """Parameter vectors and relative switch times held in ``z``."""
+        """Parameter vectors and relative switch times held in ``z`` (copies).
+
+        Raises
+        ------
+        InvalidArgumentError
+            If ``z`` is not a vector of length :attr:`size`.
+        """
+        z = np.asarray(z, dtype=float)
+        if z.shape != (self.size,):
+            raise InvalidArgumentError(
+                f"z has shape {z.shape}; expected length {self.size} ({self.n_theta} parameters, "
+                f"N = {self.n_switches} switch times)"
+            )
         return self.unpack_theta(z), np.array(z[self.tau_slice], dtype=float)

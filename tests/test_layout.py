@@ -119,16 +119,28 @@ def test_problem_layout_follows_its_behaviors_and_rejects_bad_theta_through_the_
         P.cost([1.0], 0.0, [ok[0], ok[1], np.array([np.nan, 0.0])], [0.3, 0.6])
 
 
-@pytest.mark.xfail(strict=True, reason="gap: Layout.pack checks theta but not the switch times "
-                   "(any length, non-finite values pass), and unpack does not check the length of z")
-@pytest.mark.parametrize("call", ["pack-short-s", "pack-nan-s", "unpack-short-z"])
-def test_pack_and_unpack_check_the_switch_times(call):
+@pytest.mark.parametrize("call, match", [
+    ("pack-short-s", r"s has length 0; expected length 1 \(the relative switch times, N = 1\)"),
+    ("pack-long-s", r"s has length 2; expected length 1"),
+    ("pack-nan-s", r"s contains non-finite values"),
+    ("pack-inf-s", r"s contains non-finite values"),
+    ("pack-2d-s", r"s must be one-dimensional"),
+    ("pack-text-s", r"s must be an array of numbers"),
+    ("unpack-short-z", r"z has shape \(3,\); expected length 4 \(3 parameters, N = 1 switch times\)"),
+    ("unpack-long-z", r"z has shape \(5,\); expected length 4"),
+    ("unpack-2d-z", r"z has shape \(1, 4\); expected length 4"),
+])
+def test_pack_and_unpack_check_the_switch_times(call, match):
     lay = Layout((2, 1))
     theta = [[1.0, 2.0], [3.0]]
-    with pytest.raises(InvalidArgumentError):
-        if call == "pack-short-s":
-            lay.pack(theta, [])
-        elif call == "pack-nan-s":
-            lay.pack(theta, [np.nan])
+    args = {"pack-short-s": [], "pack-long-s": [0.1, 0.2], "pack-nan-s": [np.nan], "pack-inf-s": [np.inf],
+            "pack-2d-s": [[0.1]], "pack-text-s": ["soon"], "unpack-short-z": np.zeros(3),
+            "unpack-long-z": np.zeros(5), "unpack-2d-z": np.zeros((1, 4))}[call]
+    with pytest.raises(InvalidArgumentError, match=match):
+        if call.startswith("pack"):
+            lay.pack(theta, args)
         else:
-            lay.unpack(np.zeros(3))
+            lay.unpack(args)
+    # The right sizes pass, and the round trip is exact.
+    th, s = lay.unpack(lay.pack(theta, [0.25]))
+    assert [t.tolist() for t in th] == theta and s.tolist() == [0.25]
