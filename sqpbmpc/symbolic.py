@@ -109,16 +109,17 @@ import hashlib
 import os
 import pickle
 import sys
-import tempfile
 import types
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+import platformdirs
 import sympy as sp
 from sympy.core.function import AppliedUndef
 from sympy.printing.numpy import NumPyPrinter
 
+from ._atomic import atomic_write_text
 from .compiled import CompiledModel
 from .exceptions import InvalidArgumentError, ProblemDefinitionError
 from .problem import Behavior, RunningCost, SwitchCost, TerminalCost
@@ -613,22 +614,15 @@ _STATUS = {"built": 0, "loaded": 0, "rebuilt": 0, "memory": 0}
 def cache_dir() -> Path:
     """The folder of the on-disk cache: ``$SQPBMPC_CACHE_DIR`` when set, else the user cache folder.
 
-    The user cache folder follows the platform's rules (as ``platformdirs.user_cache_dir("sqpbmpc")``):
-    ``$XDG_CACHE_HOME/sqpbmpc`` or ``~/.cache/sqpbmpc`` on Linux and other POSIX systems,
-    ``~/Library/Caches/sqpbmpc`` on macOS, ``%LOCALAPPDATA%\\sqpbmpc\\Cache`` on Windows.
+    The user cache folder is :func:`platformdirs.user_cache_dir` of ``"sqpbmpc"``
+    (``$XDG_CACHE_HOME/sqpbmpc`` or ``~/.cache/sqpbmpc`` on Linux,
+    ``~/Library/Caches/sqpbmpc`` on macOS, ``%LOCALAPPDATA%\\sqpbmpc\\Cache`` on Windows).
     Generated modules are kept in its ``symbolic`` subfolder, numba's machine code next to them.
     """
     env = os.environ.get("SQPBMPC_CACHE_DIR")
     if env:
         return Path(env).expanduser()
-    home = Path.home()
-    if sys.platform == "win32":
-        base = os.environ.get("LOCALAPPDATA")
-        return (Path(base) if base else home / "AppData" / "Local") / "sqpbmpc" / "Cache"
-    if sys.platform == "darwin":
-        return home / "Library" / "Caches" / "sqpbmpc"
-    xdg = os.environ.get("XDG_CACHE_HOME", "")
-    return (Path(xdg) if os.path.isabs(xdg) else home / ".cache") / "sqpbmpc"
+    return Path(platformdirs.user_cache_dir("sqpbmpc", appauthor=False))
 
 
 def cache_info() -> dict[str, int]:
@@ -682,19 +676,9 @@ def _read_verified(path: Path, key: str) -> str | None:
 
 
 def _write_atomic(path: Path, key: str, body: str) -> None:
-    """Write a cache entry through a temporary file and :func:`os.replace` (safe for concurrent writers)."""
+    """Write a cache entry with its key and checksum, atomically (safe for concurrent writers)."""
     text = f"{_HEADER}\n# key: {key}\n# sha256: {hashlib.sha256(body.encode()).hexdigest()}\n# end of header\n{body}"
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    atomic_write_text(path, text)
 
 
 def _cache_folder() -> Path | None:
@@ -1216,3 +1200,6 @@ def model_for(behaviors, running_costs, name: str | None = None) -> CompiledMode
     if not all(isinstance(c, SymbolicRunningCost) for c in costs):
         return None
     return compiled_model(behaviors, costs, name=name)
+
+
+SymbolicBehavior.model_builder = staticmethod(model_for)

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-import sqpbmpc
 from sqpbmpc.problems import navigation_problem
 from sqpbmpc.problems.navigation import clean_scan
+
+import sqpbmpc
 from sqpbmpc import InvalidArgumentError, MPCController, SimulationError
 from sqpbmpc.mpc import STEP_FAULTS, STEP_STATUS
 
@@ -139,10 +139,11 @@ _WRITE = re.compile(r"""open\([^)]*['"][wax]b?\+?['"]|\.write_text\(|\.write_byt
 
 
 def test_every_writer_goes_through_the_atomic_helpers():
-    """No library module writes a file except through sqpbmpc.experiments.io (atomic, never truncated)."""
+    """No library module writes a file except through the atomic helpers (sqpbmpc._atomic, experiments.io)."""
     offenders = []
+    helpers = {ROOT / "sqpbmpc" / "_atomic.py", ROOT / "sqpbmpc" / "experiments" / "io.py"}
     for path in sorted((ROOT / "sqpbmpc").rglob("*.py")) + sorted((ROOT / "problems").rglob("*.py")):
-        if path.name == "io.py" and path.parent.name == "experiments":
+        if path in helpers:
             continue
         for no, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
             if _WRITE.search(line.split("#")[0]):
@@ -163,7 +164,7 @@ def test_atomic_write_syncs_the_file_and_then_its_folder(tmp_path, monkeypatch):
         synced.append(os.path.isdir(f"/proc/self/fd/{fd}") if os.path.exists("/proc/self/fd") else None)
         real_fsync(fd)
 
-    monkeypatch.setattr(sio.os, "fsync", spy)
+    monkeypatch.setattr(os, "fsync", spy)
     target = tmp_path / "out" / "report.md"
     sio.atomic_write_text(target, "hello\n")
     assert target.read_text() == "hello\n"
