@@ -79,6 +79,11 @@ class Behavior:
 
     __slots__ = ("_dynamics", "_n_params", "_jac_x", "_jac_params", "_name", "_state_dim")
 
+    #: For behaviors that come with generated kernels (:mod:`sqpbmpc.symbolic`):
+    #: ``model_builder(behaviors, running_costs, name) -> CompiledModel | None``,
+    #: which :class:`SwitchedProblem` calls when it is given no ``compiled`` model.
+    model_builder: Callable | None = None
+
     def __init__(
         self,
         dynamics: Callable[[np.ndarray, np.ndarray], np.ndarray],
@@ -290,7 +295,9 @@ class SwitchedProblem:
         kernels whenever ``env`` is ``None`` or an array (see
         :meth:`CompiledModel.env_array`), and the plain path otherwise; both
         give the same numbers. The model is checked against ``behaviors`` and
-        ``running_cost`` once per state dimension.
+        ``running_cost`` once per state dimension. A problem made of symbolic
+        behaviors and running costs (:mod:`sqpbmpc.symbolic`) gets its
+        generated model here when none is given.
     constraints : sequence, optional
         Hard constraints (:mod:`sqpbmpc.constraints`): dwell times, pinned or
         shared parameters, rate limits, general linear rows on
@@ -384,6 +391,8 @@ class SwitchedProblem:
         self._name = name or "switched problem"
         if compiled is not None and not isinstance(compiled, CompiledModel):
             raise ProblemDefinitionError(f"compiled must be a CompiledModel or None, got {type(compiled).__name__}")
+        if compiled is None and behaviors[0].model_builder is not None:
+            compiled = behaviors[0].model_builder(behaviors, self._running, self._name)
         self._compiled = compiled
         self._python_model = PythonModel(self._behaviors, self._running)
         try:

@@ -176,6 +176,16 @@ def _string():
     return [arc, hom, arc], [L, L2, L]
 
 
+def test_a_problem_of_symbolic_parts_gets_its_compiled_model():
+    behs, costs = _string()
+    psi = symbolic.terminal_cost(STATE, x ** 2)
+    P = SwitchedProblem(behs, costs, psi, 2.0)
+    assert isinstance(P.compiled, sqpbmpc.CompiledModel)
+    assert P.compiled is symbolic.compiled_model(behs, costs)  # one model per string and process
+    plain = sqpbmpc.Behavior(lambda xx, th: np.zeros(3), 2)
+    assert SwitchedProblem([plain, behs[1], behs[2]], costs, psi, 2.0).compiled is None
+
+
 def test_compiled_kernels_equal_the_plain_functions(rng):
     behs, costs = _string()
     model = symbolic.compiled_model(behs, costs, name="string")
