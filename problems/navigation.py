@@ -428,7 +428,6 @@ def clearance_constraint(margin: float, join: float = 0.8, rho: float = 200.0) -
     rho : float
         KS sharpness (1/m^2).
     """
-
     cache: dict = {}
 
     def segments(pts):

@@ -8,8 +8,9 @@ adjoint gradients, a damped BFGS Hessian and QP subproblems solved through
 """
 
 from .adjoint import Gradient
-from .compiled import CompiledModel
+from .checks import DerivativeCheck, check_derivatives
 from .closedloop import ClosedLoopLog, simulate_closed_loop
+from .compiled import CompiledModel
 from .constraints import (
     LinearConstraint,
     PathConstraint,
@@ -20,7 +21,7 @@ from .constraints import (
     rate_limit,
     shared,
 )
-from .checks import DerivativeCheck, check_derivatives
+from .evaluation import Evaluation
 from .exceptions import (
     InvalidArgumentError,
     ProblemDefinitionError,
@@ -28,16 +29,15 @@ from .exceptions import (
     SQPBMPCError,
     UnknownSolverError,
 )
+from .feasible import plan_violation
+from .hessian import DampedBFGS
 from .layout import Layout
 from .mpc import MPCController, MPCStep
-from .evaluation import Evaluation
-from .problem import Behavior, RunningCost, SwitchCost, SwitchedProblem, TerminalCost
-from .hessian import DampedBFGS
-from .feasible import plan_violation
-from .qp import available_qp_solvers, tolerance_options
-from .simulate import Trajectory
 from .options import SQPOptions
+from .problem import Behavior, RunningCost, SwitchCost, SwitchedProblem, TerminalCost
+from .qp import available_qp_solvers, tolerance_options
 from .result import STATUS_MESSAGES, SQPResult, SQPStatus
+from .simulate import Trajectory
 from .sqp import SQPOptimizer, solve_sqp
 
 __version__ = "0.1.0"

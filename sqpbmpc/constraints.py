@@ -48,8 +48,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .derivatives import fd_jacobian, fd_row_jacobians
 from ._validation import check_callable, finite_float, integer, non_negative_float, positive_float
+from .derivatives import fd_jacobian, fd_row_jacobians
 from .exceptions import ProblemDefinitionError
 
 _PDE = ProblemDefinitionError
@@ -330,7 +330,8 @@ class PathConstraint:
 
     def node_jacobians(self, X, thetas, interval, env) -> tuple[np.ndarray, list]:
         """``dc/dx`` at ``K`` nodes, shape ``(K, m, n)``, and per interval ``i`` the
-        ``dc/dtheta_i`` of its nodes, shape ``(K_i, m, p_i)``."""
+        ``dc/dtheta_i`` of its nodes, shape ``(K_i, m, p_i)``.
+        """
         K, n = X.shape
         if self.vectorized:
             Th = np.asarray(thetas, dtype=float)[interval]

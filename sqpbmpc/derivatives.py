@@ -24,7 +24,6 @@ from typing import Callable
 
 import numpy as np
 
-
 __all__ = ["fd_jacobian", "fd_row_jacobians", "fd_gradient"]
 
 _STEP = np.finfo(float).eps ** (1.0 / 3.0)

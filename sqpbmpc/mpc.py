@@ -71,9 +71,9 @@ from ._validation import check_callable, finite_float
 from .exceptions import InvalidArgumentError, ProblemDefinitionError, SQPBMPCError
 from .feasible import plan_violation
 from .hessian import DampedBFGS
+from .options import SQPOptions
 from .problem import SwitchedProblem
 from .qp import DEFAULT_QP_SOLVER, resolve_backend
-from .options import SQPOptions
 from .result import SQPResult, SQPStatus
 from .sqp import SQPOptimizer
 

@@ -21,16 +21,16 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from ._validation import check_callable, finite_float, float_vector, non_negative_int, positive_float, positive_int
 from .adjoint import Gradient
 from .compiled import CompiledModel, PythonModel, check_model
 from .constraints import ConstraintSet, compile_constraints
 from .derivatives import fd_gradient, fd_jacobian
-from .exceptions import InvalidArgumentError, ProblemDefinitionError, SimulationError
-from .feasible import FeasibleSet
 from .evaluation import Evaluation, evaluate
+from .exceptions import InvalidArgumentError, ProblemDefinitionError
+from .feasible import FeasibleSet
 from .layout import Layout
 from .simulate import Trajectory
-from ._validation import check_callable, finite_float, float_vector, non_negative_int, positive_float, positive_int
 
 __all__ = [
     "Behavior",

@@ -40,8 +40,15 @@ from .feasible import FeasibleSet
 from .hessian import DampedBFGS
 from .options import SQPOptions
 from .problem import SwitchedProblem
-from .qp import (DEFAULT_QP_SOLVER, TIME_LIMIT_OPTION, QPStep, QPSubproblem, available_qp_solvers,
-                 resolve_backend, tolerance_options)
+from .qp import (
+    DEFAULT_QP_SOLVER,
+    TIME_LIMIT_OPTION,
+    QPStep,
+    QPSubproblem,
+    available_qp_solvers,
+    resolve_backend,
+    tolerance_options,
+)
 from .result import STATUS_MESSAGES, SQPResult, SQPStatus
 
 __all__ = ["solve_sqp", "SQPOptimizer"]

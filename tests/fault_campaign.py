@@ -48,6 +48,7 @@ from typing import Callable
 
 import numpy as np
 import qpsolvers
+from sqpbmpc.problems import navigation_problem, orbit_problem
 
 from sqpbmpc import (
     Behavior,
@@ -64,7 +65,6 @@ from sqpbmpc import (
     simulate_closed_loop,
     solve_sqp,
 )
-from sqpbmpc.problems import navigation_problem, orbit_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 GENERATED = ROOT / "docs" / "_generated"

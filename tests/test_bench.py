@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sqpbmpc.problems import orbit_problem
 
 from sqpbmpc import MPCController
 from sqpbmpc.closedloop import simulate_closed_loop
 from sqpbmpc.experiments.performance import same_step_controller
-from sqpbmpc.problems import orbit_problem
 
 casadi_baseline = pytest.importorskip("sqpbmpc.experiments.casadi_baseline")
 if not casadi_baseline.casadi_available():

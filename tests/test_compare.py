@@ -12,14 +12,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sqpbmpc.problems import navigation_problem, orbit_problem
 
 import sqpbmpc
-
-from sqpbmpc.problems import navigation_problem, orbit_problem
 from sqpbmpc import SQPOptions
 from sqpbmpc.cli import main
 from sqpbmpc.experiments.cases import Case
-from sqpbmpc.experiments.compare import comparison_cases, comparison_tasks, compare
+from sqpbmpc.experiments.compare import compare, comparison_cases, comparison_tasks
 from sqpbmpc.experiments.methods import METHODS, StepRecorder, make_controller, make_optimizer
 from sqpbmpc.experiments.report import shifted_geometric_mean
 from sqpbmpc.experiments.results import RESULT_COLUMNS, ResultsSchemaError, read_results, write_results

@@ -7,14 +7,15 @@ import pytest
 
 numba = pytest.importorskip("numba")
 
-import sqpbmpc  # noqa: E402
 from sqpbmpc.problems import navigation_problem, orbit_problem  # noqa: E402
+
+import sqpbmpc  # noqa: E402
 from sqpbmpc import CompiledModel, ProblemDefinitionError, SimulationError  # noqa: E402
 from sqpbmpc.adjoint import rk4_adjoint  # noqa: E402
-from sqpbmpc.timing import time_evaluations  # noqa: E402
 from sqpbmpc.compiled import _kernels  # noqa: E402
 from sqpbmpc.jit import use_compiled  # noqa: E402
 from sqpbmpc.simulate import rk4_forward  # noqa: E402
+from sqpbmpc.timing import time_evaluations  # noqa: E402
 
 from .helpers import central_fd, random_plan  # noqa: E402
 
@@ -43,8 +44,8 @@ def test_kernels_are_the_plain_functions_compiled():
 
 def test_small_kernels_compiled_and_interpreted_agree(rng):
     """The projection and the BFGS update give the same numbers compiled and as written."""
-    from sqpbmpc.hessian import _FLOORED, _damped_update
     from sqpbmpc.feasible import _project_kernel
+    from sqpbmpc.hessian import _FLOORED, _damped_update
 
     nt, N = 4, 5
     lb, ub = np.array([-1.0, 0.0, -2.0, -np.inf]), np.array([1.0, 0.5, 2.0, np.inf])

@@ -2,18 +2,28 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 import qpsolvers
-
-import sqpbmpc
-from sqpbmpc import (LinearConstraint, PathConstraint, ProblemDefinitionError, SQPOptions, TerminalConstraint,
-                     dwell_time, linear_constraint, pinned, rate_limit, shared, solve_sqp)
-from sqpbmpc.adjoint import nonlinear_constraints
-from sqpbmpc.feasible import FeasibleSet
 from sqpbmpc.problems import navigation_problem
 from sqpbmpc.problems.navigation import clearance_constraint
+
+import sqpbmpc
+from sqpbmpc import (
+    LinearConstraint,
+    PathConstraint,
+    ProblemDefinitionError,
+    SQPOptions,
+    TerminalConstraint,
+    dwell_time,
+    linear_constraint,
+    pinned,
+    rate_limit,
+    shared,
+    solve_sqp,
+)
+from sqpbmpc.adjoint import nonlinear_constraints
+from sqpbmpc.feasible import FeasibleSet
 
 BACKENDS = [b for b in ("osqp", "clarabel") if b in sqpbmpc.available_qp_solvers()] + [
     b for b in sqpbmpc.available_qp_solvers() if b not in ("osqp", "clarabel")]
@@ -215,8 +225,9 @@ def test_hard_clearance_keeps_margin(env):
 
 @pytest.mark.parametrize("problem", ["orbit", "navigation"])
 def test_experiment_variants_build_and_keep_their_linear_constraints(problem):
-    from sqpbmpc.experiments.constrained import variants
     from sqpbmpc.problems import orbit_problem
+
+    from sqpbmpc.experiments.constrained import variants
 
     for var in variants(problem):
         sc = orbit_problem(2, **var.overrides) if problem == "orbit" else navigation_problem("forest", 2,

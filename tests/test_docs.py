@@ -11,8 +11,8 @@ import sys
 from pathlib import Path
 
 import pytest
-
 import sqpbmpc.problems
+
 import sqpbmpc
 
 for _needed in ("sphinx", "numpydoc", "pydata_sphinx_theme", "myst_parser"):

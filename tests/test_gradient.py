@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-import sqpbmpc
 from sqpbmpc.problems import navigation_problem, orbit_problem
 from sqpbmpc.problems.navigation import ENVIRONMENTS
+
+import sqpbmpc
 
 from .helpers import central_fd, random_plan
 

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sqpbmpc.problems import navigation_problem, orbit_problem
 
 import sqpbmpc
 from sqpbmpc import InvalidArgumentError, MPCController, SQPOptions, simulate_closed_loop
 from sqpbmpc.experiments.cases import Case
 from sqpbmpc.experiments.runner import run_case
-from sqpbmpc.problems import navigation_problem, orbit_problem
 
 
 def ordered_and_bounded(problem, t, theta, tau, s_lo=0.0):

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+from sqpbmpc.problems import orbit_problem
 
 import sqpbmpc
 from sqpbmpc import InvalidArgumentError, ProblemDefinitionError, SimulationError, SQPBMPCError
-from sqpbmpc.problems import orbit_problem
 
 
 def linear_problem(N=2, K=25, horizon=3.0):

@@ -26,9 +26,9 @@ from collections import Counter
 import numpy as np
 import pytest
 import qpsolvers
-
 from sqpbmpc.problems import navigation_problem
 from sqpbmpc.problems.navigation import Environment, range_scan
+
 from sqpbmpc import MPCController, SQPOptions
 
 from .fault_campaign import FaultyBackend, advance, plan_ok

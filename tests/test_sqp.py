@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import qpsolvers
 from scipy.optimize import minimize
+from sqpbmpc.problems import navigation_problem, orbit_problem
 
 import sqpbmpc
 from sqpbmpc import SQPOptions, UnknownSolverError, solve_sqp
 from sqpbmpc.feasible import project_feasible
-from sqpbmpc.problems import navigation_problem, orbit_problem
 
 BACKENDS = sqpbmpc.available_qp_solvers()
 

@@ -17,13 +17,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 import qpsolvers
+from sqpbmpc.problems import orbit_problem
 
 import sqpbmpc
-from sqpbmpc import (Behavior, InvalidArgumentError, MPCController, PathConstraint, ProblemDefinitionError,
-                     SQPOptions, SwitchedProblem, UnknownSolverError, dwell_time, solve_sqp)
+from sqpbmpc import (
+    Behavior,
+    InvalidArgumentError,
+    MPCController,
+    PathConstraint,
+    ProblemDefinitionError,
+    SQPOptions,
+    SwitchedProblem,
+    UnknownSolverError,
+    constraints,
+    dwell_time,
+    solve_sqp,
+)
 from sqpbmpc import _validation as v
-from sqpbmpc import constraints
-from sqpbmpc.problems import orbit_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 

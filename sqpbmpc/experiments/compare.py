@@ -51,8 +51,7 @@ from .cases import DEFAULT_MPC_OPTIONS, ENV_NAMES, NO_QP, PROBLEMS, QP_PROFILES,
 from .io import atomic_savefig
 from .methods import METHODS, QP_METHODS, available_methods
 from .report import TIME_SHIFT, Report, fmt, geometric_mean, shifted_geometric_mean
-from .results import ResultRow
-from .results import RESULT_COLUMNS, ResultsSchemaError, read_results, write_results  # noqa: F401 (re-exported)
+from .results import RESULT_COLUMNS, ResultRow, ResultsSchemaError, read_results, write_results  # noqa: F401 (re-exported)
 from .runner import run_cases, step_log_path
 
 __all__ = ["ComparisonResult", "EQUAL_COST_RTOL", "QUICK_DURATION", "comparison_cases", "comparison_tasks",
@@ -344,7 +343,8 @@ def _headline(summ: list[_ConfigSummary]) -> dict:
 
 def _spread(rows: Sequence[ResultRow]) -> float:
     """Largest ratio, over the cases, of the highest to the lowest closed-loop cost of the SQP runs
-    at a tight QP tolerance: how much the closed loop alone, not the method, moves the cost."""
+    at a tight QP tolerance: how much the closed loop alone, not the method, moves the cost.
+    """
     tight = [p for p, v in QP_PROFILES.items() if v is not None]
     worst = math.nan
     for c in {r.case_id for r in rows}:

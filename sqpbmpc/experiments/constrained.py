@@ -25,8 +25,11 @@ from .cases import ENV_NAMES, Case
 from .io import atomic_savefig, atomic_write_json, prepare_output_dir
 from .report import Report, fmt
 from .runner import run_cases
-from .variants import CLEARANCE_MARGIN, variants
-from .variants import Variant  # noqa: F401 (re-exported: the variants were defined here)
+from .variants import (
+    CLEARANCE_MARGIN,
+    Variant,  # noqa: F401 (re-exported: the variants were defined here)
+    variants,
+)
 
 __all__ = ["constrained_cases", "run_constrained", "COLUMNS"]
 

@@ -27,10 +27,10 @@ from ..options import SQPOptions
 from ..qp import DEFAULT_QP_SOLVER, available_qp_solvers, tolerance_options
 from ..result import SQPResult
 from ..sqp import SQPOptimizer, solve_sqp
+from ..timing import time_evaluations
 from .cases import Case
 from .report import Report, fmt
 from .runner import run_case
-from ..timing import time_evaluations
 
 __all__ = ["run_benchmarks", "BenchReport", "SideBySide", "same_step_controller", "TARGETS"]
 
