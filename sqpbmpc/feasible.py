@@ -208,16 +208,35 @@ class FeasibleSet:
         self.lb, self.ub = lb, ub
 
     def project(self, z: np.ndarray, snap: np.ndarray | float = 0.0) -> np.ndarray:
-        """The exact projection of ``z`` (see the class); ``snap`` as for :func:`project_feasible`."""
+        """The exact projection of ``z`` (see the class); ``snap`` as for :func:`project_feasible`.
+
+        The result always passes :meth:`contains` (if any point in floating
+        point does: minimum lengths that fill the horizon up to rounding may
+        leave none). Without snapping, a point that already passes
+        :meth:`contains` is returned unchanged (a copy), since shifting by the
+        cumulative gaps and back, or averaging a group's equal values, would
+        round it by an ulp; so without snapping the projection is idempotent.
+        With ``snap > 0`` near-active values are still moved onto their
+        constraints; the members of a group share the smallest of their snap
+        tolerances, so that they stay equal.
+        """
+        n = self.zlb.shape[0]
+        sv = _snap_vector(snap, n)
         if not self.groups and not self.shifted:
             return _project_kernel(np.ascontiguousarray(z, dtype=float), self.zlb, self.zub, self.n_theta,
-                                   self.u_lo, self.u_hi, _snap_vector(snap, self.zlb.shape[0]))
+                                   self.u_lo, self.u_hi, sv)
         w = np.array(z, dtype=float)
+        if not sv.shape[0] and w.shape == (n,) and self.contains(w):
+            return w
+        if sv.shape[0] and self.groups:
+            sv = sv.copy()
+            for g in self.groups:
+                sv[g] = sv[g].min()
         for g in self.groups:
             w[g] = w[g].mean()
         if self.shifted:
             w[self.n_theta:] -= self.offsets
-        out = project_feasible(w, self.zlb, self.zub, self.n_theta, self.u_lo, self.u_hi, snap)
+        out = project_feasible(w, self.zlb, self.zub, self.n_theta, self.u_lo, self.u_hi, sv)
         if self.shifted:
             s = out[self.n_theta:] + self.offsets
             self._repair_gaps(s)

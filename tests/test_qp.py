@@ -316,10 +316,9 @@ PROJECTION_CASES = {
     "orbit": (lambda: orbit_problem(3).problem, 0.0, {}),
     "small+dwell": (lambda: small_problem(DWELL), 0.15, dict(dwell=DWELL)),
 }
-#: With dwell times the set shifts the switch times by the cumulative gaps and back, which rounds.
-ULP_BUG = pytest.mark.xfail(strict=True, reason="library bug: with dwell times FeasibleSet.project moves "
-                            "points (feasible ones, and its own results) by one ulp")
-EXACT_CASES = [c if c != "small+dwell" else pytest.param(c, marks=ULP_BUG) for c in PROJECTION_CASES]
+#: With dwell times the set shifts the switch times by the cumulative gaps and back, which rounds: exactness
+#: comes from returning feasible points unchanged and from every result passing ``contains``.
+EXACT_CASES = list(PROJECTION_CASES)
 
 
 def reference_projection(problem, min_first, w, **extra):
@@ -394,13 +393,51 @@ def test_projection_leaves_feasible_points_unchanged(case, rng):
     np.testing.assert_array_equal(fs.project(z), z)
 
 
-def test_projection_with_dwell_times_is_within_one_ulp_of_a_fixed_point(rng):
-    """What does hold with dwell times (see ULP_BUG): projecting again moves nothing by more than one ulp."""
+def test_projection_with_dwell_times_is_an_exact_fixed_point(rng):
+    """Shifting by the cumulative gaps and back rounds; the results still pass contains and are fixed points."""
     P = small_problem(DWELL)
     fs = P.feasible_set(0.15)
     pts = list(outside_points(P, rng, 200)) + feasible_points(P, 0.15, rng, dwell=DWELL)
+    shifted_back = 0
     for w in pts:
         p = fs.project(w)
-        q = fs.project(p)
-        assert fs.contains(q)
-        np.testing.assert_array_max_ulp(q, p, maxulp=1)
+        assert fs.contains(p)
+        np.testing.assert_array_equal(fs.project(p), p)
+        u = p[fs.n_theta:] - fs.offsets
+        shifted_back += int(np.any(u + fs.offsets != p[fs.n_theta:]))
+    assert shifted_back > 0  # the rounding the exact path has to avoid does occur on these points
+
+
+def _shared_dwell_problem():
+    """Three intervals share their first parameter (different bounds: the group takes their intersection)."""
+    b = sqpbmpc.Behavior(lambda x, th: th[0] * x + th[1], 2)
+    return sqpbmpc.SwitchedProblem([b, b, b], lambda x, th, e: float(x @ x), lambda x, e: 0.0, 2.0,
+                                   params_lower=[[-1.0, -3.0], [-0.5, -3.0], [-2.0, -3.0]],
+                                   params_upper=[[1.0, 3.0], [2.0, 3.0], [2.0, 3.0]],
+                                   constraints=[sqpbmpc.shared(0), sqpbmpc.dwell_time(0.3, first=0.1)])
+
+
+@pytest.mark.parametrize("snap", [0.0, 1e-3, "per-component"])
+def test_projection_with_groups_and_dwell_times_passes_contains_and_is_idempotent(snap, rng):
+    P = _shared_dwell_problem()
+    fs = P.feasible_set(0.0)
+    assert fs.groups and fs.shifted
+    n = P.layout.size
+    if snap == "per-component":  # group members with different tolerances still come out equal
+        snap = rng.uniform(1e-4, 1e-1, n)
+    for _ in range(200):
+        w = np.concatenate((rng.uniform(-3.0, 3.0, P.layout.n_theta), rng.uniform(-0.5, 2.5, P.n_switches)))
+        p = fs.project(w, snap)
+        assert fs.contains(p)
+        np.testing.assert_array_equal(fs.project(p), p)
+    # Feasible points whose group holds a value that averaging rounds ((x + x + x) / 3 != x for some x):
+    # returned unchanged, as copies.
+    z = fs.project(np.array([0.1, 0.0, 0.1, 0.0, 0.1, 0.0, 0.4, 1.2]))
+    rounded = 0
+    for x in rng.uniform(-0.5, 1.0, 50):
+        z[[0, 2, 4]] = x
+        rounded += int(np.array([x, x, x]).mean() != x)
+        q = fs.project(z)
+        assert q is not z
+        np.testing.assert_array_equal(q, z)
+    assert rounded > 0
