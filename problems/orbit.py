@@ -102,15 +102,15 @@ def orbit_model(center=(0.0, 0.0), r_d=2.0, v_d=1.0, rho1=1.0, rho2=0.5, rho_r=1
         return 0.5 * rho1 * (v - v_d) ** 2 + 0.5 * rho2 * w**2 + 0.5 * rho_r * e**2
 
     @jit
-    def chain(F, l, m, q0, q1, c, s, a, b):
-        # Column m of the behavior's and the cost's derivative from the field's
+    def chain(F, L, m, q0, q1, c, s, a, b):
+        # Column m of the behavior's (F) and the cost's (L) derivative from the field's
         # column (q0, q1): the law maps it to (dv, dw), the unicycle to f_u (dv, dw).
         dv = c * q0 + s * q1
         dw = c * q1 - s * q0
         F[0, m] = c * dv
         F[1, m] = s * dv
         F[2, m] = dw
-        l[m] = a * dv + b * dw
+        L[m] = a * dv + b * dw
 
     @jit
     def jac(i, x, th, env, fx, fp, lx, lp):
@@ -208,7 +208,9 @@ def orbit_problem(n_switches: int = 2, compiled: bool | None = None, **overrides
         params_upper=np.asarray(p["theta_upper"], dtype=float),
         steps_per_interval=int(p["steps_per_interval"]),
         name=f"orbit (N={n_switches})",
-        compiled=orbit_model((float(c[0]), float(c[1])), r_d, v_d, rho1, rho2, rho_r) if use_compiled(compiled) else None,
+        compiled=(
+            orbit_model((float(c[0]), float(c[1])), r_d, v_d, rho1, rho2, rho_r) if use_compiled(compiled) else None
+        ),
     )
     theta0 = [np.asarray(p["theta_init"], dtype=float) for _ in range(n_switches + 1)]
     v_star = rho1 / (rho1 + rho2 / r_d**2)

@@ -74,22 +74,23 @@ def _compare(name: str, supplied, numerical) -> DerivativeCheck:
     )
 
 
+def _central_difference(fun, x: np.ndarray, j: int, step: float, args: tuple) -> np.ndarray:
+    """Central difference of ``fun(x, *args)`` (flattened) along coordinate ``j`` with the given step."""
+    xp = x.copy()
+    xp[j] += step
+    fp = np.asarray(fun(xp, *args), dtype=float).reshape(-1)
+    xp[j] = x[j] - step
+    fm = np.asarray(fun(xp, *args), dtype=float).reshape(-1)
+    return (fp - fm) / (2.0 * step)
+
+
 def _richardson_jacobian(fun, x, *args) -> np.ndarray:
     """A more accurate numerical Jacobian (Richardson extrapolation of central differences)."""
     x = np.asarray(x, dtype=float)
     cols = []
     for j in range(x.shape[0]):
         h = 1e-3 * max(1.0, abs(x[j]))
-
-        def central(step):
-            xp = x.copy()
-            xp[j] += step
-            fp = np.asarray(fun(xp, *args), dtype=float).reshape(-1)
-            xp[j] = x[j] - step
-            fm = np.asarray(fun(xp, *args), dtype=float).reshape(-1)
-            return (fp - fm) / (2.0 * step)
-
-        d = [central(h / 2.0**k) for k in range(4)]
+        d = [_central_difference(fun, x, j, h / 2.0**k, args) for k in range(4)]
         # Neville table for an error expansion in h^2.
         for level in range(1, 4):
             fac = 4.0**level

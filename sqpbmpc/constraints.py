@@ -251,9 +251,11 @@ class TerminalConstraint:
         check_callable(self.grad, f"terminal constraint {self.name}: grad", _PDE, optional=True)
 
     def values(self, x, env) -> np.ndarray:
+        """The constraint values ``g(x, env)``, shape ``(m,)``."""
         return np.atleast_1d(np.asarray(self.fun(x, env), dtype=float))
 
     def jacobian(self, x, env) -> np.ndarray:
+        """The Jacobian ``dg/dx`` at ``x``, shape ``(m, n)``: ``grad`` if given, else central differences."""
         if self.grad is not None:
             return np.atleast_2d(np.asarray(self.grad(x, env), dtype=float))
         return fd_jacobian(lambda y: self.values(y, env), x)
@@ -302,11 +304,13 @@ class PathConstraint:
 
     # One node: (x, theta) -> values (m,), Jacobians (m, n) and (m, p).
     def values(self, x, theta, env) -> np.ndarray:
+        """The constraint values ``c(x, theta, env)`` at one node, shape ``(m,)``."""
         if self.vectorized:
             return self.node_values(np.atleast_2d(x), [theta], np.zeros(1, dtype=np.int64), env)[0]
         return np.atleast_1d(np.asarray(self.fun(x, theta, env), dtype=float))
 
     def jac_x(self, x, theta, env) -> np.ndarray:
+        """The Jacobian ``dc/dx`` at one node, shape ``(m, n)``: ``grad_x`` if given, else central differences."""
         if self.vectorized:
             return self.node_jacobians(np.atleast_2d(x), [theta], np.zeros(1, dtype=np.int64), env)[0][0]
         if self.grad_x is not None:
@@ -314,6 +318,7 @@ class PathConstraint:
         return fd_jacobian(lambda y: self.values(y, theta, env), x)
 
     def jac_params(self, x, theta, env) -> np.ndarray:
+        """The Jacobian ``dc/dtheta`` at one node, shape ``(m, p)``: ``grad_params`` if given, else differences."""
         if self.vectorized:
             return self.node_jacobians(np.atleast_2d(x), [theta], np.zeros(1, dtype=np.int64), env)[1][0][0]
         if self.grad_params is not None:
@@ -329,8 +334,10 @@ class PathConstraint:
         return np.array([self.values(X[k], thetas[interval[k]], env) for k in range(K)]).reshape(K, -1)
 
     def node_jacobians(self, X, thetas, interval, env) -> tuple[np.ndarray, list]:
-        """``dc/dx`` at ``K`` nodes, shape ``(K, m, n)``, and per interval ``i`` the
-        ``dc/dtheta_i`` of its nodes, shape ``(K_i, m, p_i)``.
+        """The Jacobians at ``K`` nodes: ``dc/dx`` and, per interval, ``dc/dtheta_i``.
+
+        ``dc/dx`` has shape ``(K, m, n)``; the list holds, per interval ``i``,
+        the ``dc/dtheta_i`` of its nodes, shape ``(K_i, m, p_i)``.
         """
         K, n = X.shape
         if self.vectorized:
@@ -427,7 +434,8 @@ def compile_constraints(constraints, layout, lower: np.ndarray, upper: np.ndarra
             j = _position(layout, c.interval, c.index, "pinned")
             if not (lb[j] <= c.value <= ub[j]):
                 raise ProblemDefinitionError(
-                    f"pinned: value {c.value} of theta[{c.interval}][{c.index}] is outside its bounds [{lb[j]}, {ub[j]}]")
+                    f"pinned: value {c.value} of theta[{c.interval}][{c.index}] "
+                    f"is outside its bounds [{lb[j]}, {ub[j]}]")
             lb[j] = ub[j] = c.value
         elif isinstance(c, Shared):
             its = c.intervals or tuple(range(layout.n_intervals))
@@ -471,7 +479,7 @@ def compile_constraints(constraints, layout, lower: np.ndarray, upper: np.ndarra
 
 
 def _check_feasible(cs: ConstraintSet, layout, horizon: float, s_lo: float = 0.0) -> None:
-    """A linear program: is there any ``z`` meeting the bounds, order, dwell times, groups and rows?"""
+    """Raise unless a linear program finds a ``z`` meeting the bounds, order, dwell times, groups and rows."""
     from scipy.optimize import linprog
 
     nt, N, size = layout.n_theta, layout.n_switches, layout.size
@@ -497,13 +505,13 @@ def _check_feasible(cs: ConstraintSet, layout, horizon: float, s_lo: float = 0.0
             r[g[0]], r[j] = 1.0, -1.0
             A_eq.append(r)
             b_eq.append(0.0)
-    for r, l, u in zip(cs.A, cs.row_lower, cs.row_upper):
+    for r, lo, u in zip(cs.A, cs.row_lower, cs.row_upper):
         if np.isfinite(u):
             A_ub.append(r)
             b_ub.append(u)
-        if np.isfinite(l):
+        if np.isfinite(lo):
             A_ub.append(-r)
-            b_ub.append(-l)
+            b_ub.append(-lo)
     bounds = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b)
               for a, b in zip(cs.lower, cs.upper)] + [(0.0, horizon)] * N
     res = linprog(np.zeros(size), A_ub=np.array(A_ub).reshape(-1, size) if A_ub else None,

@@ -64,7 +64,7 @@ class Evaluation:
     sweep: ForwardSweep | None = None
 
     def with_gradient(self) -> "Evaluation":
-        """This evaluation with its gradient, from the stored forward sweep (no new simulation).
+        """The same evaluation with its gradient, from the stored forward sweep (no new simulation).
 
         Raises
         ------

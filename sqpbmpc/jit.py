@@ -50,6 +50,13 @@ def use_compiled(compiled: bool | None) -> bool:
 
 
 def require_numba():
+    """The imported :mod:`numba` module.
+
+    Raises
+    ------
+    ProblemDefinitionError
+        If numba is not installed.
+    """
     try:
         import numba
     except ImportError as exc:
@@ -76,6 +83,7 @@ class small_kernel:
         self._impl = None
 
     def __call__(self, *args):
+        """Call the function, compiling it by numba at the first call when numba is installed."""
         impl = self._impl
         if impl is None:
             impl = self._impl = (require_numba().njit(**{**JIT_OPTIONS, "cache": True})(self.py_func)

@@ -322,7 +322,9 @@ class MPCController:
         return B
 
     def plan_is_valid(self, t: float, theta, tau) -> bool:
-        """Whether a plan at ``t`` is finite and meets every linear constraint (:func:`~sqpbmpc.feasible.plan_violation`).
+        """Whether a plan at ``t`` is finite and meets every linear constraint.
+
+        The test is :func:`~sqpbmpc.feasible.plan_violation`.
 
         No tolerance beyond the ulps of absolute time: the SQP and the shift
         produce plans that satisfy every constraint to the last bit.
@@ -425,8 +427,8 @@ class MPCController:
                  options: SQPOptions) -> SQPResult:
         """Optimize one step's plan from ``(theta, tau)`` with the controller's :attr:`optimizer`.
 
-        Returns a result with status :attr:`~sqpbmpc.SQPStatus.SIMULATION_FAILED` when the start cannot be simulated; may
-        raise an :class:`~sqpbmpc.SQPBMPCError`.
+        Returns a result with status :attr:`~sqpbmpc.SQPStatus.SIMULATION_FAILED` when the start cannot be simulated;
+        may raise an :class:`~sqpbmpc.SQPBMPCError`.
         """
         return self.optimizer(self.problem, x, t, theta, tau, env, options=options, hessian=hessian,
                               min_first_interval=self.min_first_interval)

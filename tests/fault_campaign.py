@@ -642,7 +642,7 @@ def bad_step_arguments() -> Record:
                   ([[0.0, 0.0, 0.0]], 0.0), (None, 0.0), (good, np.nan), (good, np.inf), (good, "a"),
                   (good, None), (good, [0.0, 1.0])]:
         t += sc.dt
-        _rejects(rec, lambda x=x, tt=tt: ctl.step(x, t if tt == 0.0 else tt, sc.sense(good)))
+        _rejects(rec, functools.partial(ctl.step, x, t if tt == 0.0 else tt, sc.sense(good)))
         st = checked_step(rec, ctl, good, t, sc.sense(good))
         if clean(st):
             rec.recovered += 1

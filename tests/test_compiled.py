@@ -33,7 +33,8 @@ def _assert_same(evc, evp):
     assert abs(evc.fun - evp.fun) <= RTOL * max(1.0, abs(evp.fun)), (evc.fun, evp.fun)
     scale = max(1.0, float(np.max(np.abs(evp.grad))))
     assert float(np.max(np.abs(evc.grad - evp.grad))) <= RTOL * scale
-    np.testing.assert_allclose(evc.trajectory.x, evp.trajectory.x, rtol=0, atol=RTOL * (1 + np.abs(evp.trajectory.x).max()))
+    np.testing.assert_allclose(evc.trajectory.x, evp.trajectory.x, rtol=0,
+                               atol=RTOL * (1 + np.abs(evp.trajectory.x).max()))
     np.testing.assert_array_equal(evc.trajectory.t, evp.trajectory.t)
 
 

@@ -306,7 +306,7 @@ def test_vectorized_path_constraint_matches_node_by_node(rng):
         if name == "node":
             fd = _fd_jac(P, x0, z, env)
             np.testing.assert_allclose(out[name][-1][1], fd, rtol=1e-5, atol=1e-6 * max(1.0, np.abs(fd).max()))
-    for (h0, J0), (h1, J1), (h2, J2) in zip(*out.values()):
+    for (h0, J0), (h1, J1), (_h2, J2) in zip(*out.values()):
         np.testing.assert_allclose(h1, h0, rtol=1e-14, atol=0)
         np.testing.assert_allclose(J1, J0, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(J2, J0, rtol=1e-6, atol=1e-8 * np.abs(J0).max())

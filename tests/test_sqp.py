@@ -137,12 +137,12 @@ def test_every_backend_converges_to_the_same_cost(starts):
         for solver in BACKENDS:
             seen = []
             res = solve_sqp(sc.problem, sc.x0, 0.0, theta0, tau0, env, qp_solver=solver,
-                            callback=lambda r: seen.append(feasible(sc.problem, r, 0.0)))
+                            callback=lambda r: seen.append(feasible(sc.problem, r, 0.0)))  # noqa: B023 used in this solve only
             assert res.status == 0 and res.kkt_residual <= 1e-6, (solver, res)
             assert all(seen) and feasible(sc.problem, res, 0.0), solver
             costs[solver] = res.fun
         ref = costs["clarabel"]
-        for solver, c in costs.items():
+        for c in costs.values():
             assert c == pytest.approx(ref, rel=1e-6), costs
 
 

@@ -295,7 +295,7 @@ def _small_qp_problem():
 
 def test_an_unrelated_warning_inside_a_qp_solve_reaches_the_caller():
     def warning_backend(problem):
-        warnings.warn("unrelated: the caller must see this", RuntimeWarning)
+        warnings.warn("unrelated: the caller must see this", RuntimeWarning, stacklevel=1)
         return qpsolvers.solve_problem(problem, solver="daqp")
 
     with pytest.warns(RuntimeWarning, match="unrelated: the caller must see this"):

@@ -349,6 +349,7 @@ class CasadiIpopt(OuterMethod):
         return solver
 
     def solve(self, step: StepProblem, theta0, tau0) -> SQPResult:
+        """Solve one step's NLP with IPOPT from the warm start and return the projected, re-evaluated plan."""
         nlp = self.solver(step.min_first_interval, step.options)
         obj = step.objective
         z0 = step.start(theta0, tau0)

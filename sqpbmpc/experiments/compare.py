@@ -342,8 +342,10 @@ def _headline(summ: list[_ConfigSummary]) -> dict:
 
 
 def _spread(rows: Sequence[ResultRow]) -> float:
-    """Largest ratio, over the cases, of the highest to the lowest closed-loop cost of the SQP runs
-    at a tight QP tolerance: how much the closed loop alone, not the method, moves the cost.
+    """Largest ratio, over the cases, of the highest to the lowest closed-loop cost of the tight SQP runs.
+
+    Only SQP runs at a tight QP tolerance count: the ratio says how much the
+    closed loop alone, not the method, moves the cost.
     """
     tight = [p for p, v in QP_PROFILES.items() if v is not None]
     worst = math.nan

@@ -125,6 +125,7 @@ class ProjectedGradient(OuterMethod):
     method = "projected-gradient"
 
     def solve(self, step: StepProblem, theta0, tau0) -> SQPResult:
+        """Run projected gradient descent on one step from the warm start and return its result."""
         opt = step.options
         obj = step.objective
         D = step.problem.variable_scale ** 2
@@ -216,6 +217,7 @@ class ScipyMethod(OuterMethod):
         return f"ScipyMethod({self.method!r})"
 
     def solve(self, step: StepProblem, theta0, tau0) -> SQPResult:
+        """Run :func:`scipy.optimize.minimize` with this method on one step from the warm start; return its result."""
         from scipy.optimize import BFGS, Bounds, LinearConstraint, minimize
 
         opt = step.options
@@ -321,6 +323,7 @@ class StepRecorder:
 
     def __call__(self, problem, x0, t0: float, theta0, tau0, env: Any = None, *, options: SQPOptions | None = None,
                  hessian: Any = None, min_first_interval: float = 0.0) -> SQPResult:
+        """Run the wrapped optimizer, record its result at ``t0`` and return the result unchanged."""
         result = self.optimizer(problem, x0, t0, theta0, tau0, env, options=options, hessian=hessian,
                                 min_first_interval=min_first_interval)
         self.records[float(t0)] = step_record(result)
@@ -371,8 +374,9 @@ def make_optimizer(method: str, scenario=None, qp_solver: str | Callable = DEFAU
 def make_controller(method: str, scenario, qp_solver: str | Callable | None = DEFAULT_QP_SOLVER,
                     options: SQPOptions | None = None, *, optimizer: Callable[..., SQPResult] | None = None,
                     **kwargs) -> MPCController:
-    """The controller of an outer method for a reference scenario: an :class:`~sqpbmpc.MPCController`
-    with the method's optimizer.
+    """The controller of an outer method for a reference scenario.
+
+    An :class:`~sqpbmpc.MPCController` with the method's optimizer.
 
     Parameters
     ----------

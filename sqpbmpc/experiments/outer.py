@@ -58,6 +58,7 @@ class Objective:
         self._recent: dict[bytes, Evaluation] = {}
 
     def __call__(self, z: np.ndarray, gradient: bool) -> Evaluation | None:
+        """Evaluate the cost at ``z`` (with its gradient if asked), counted; ``None`` if the simulation blows up."""
         try:
             ev = self.problem.evaluate(self.x0, self.t0, z, self.env, gradient=gradient)
         except SimulationError:

@@ -335,6 +335,7 @@ class SideBySide:
 
     def __call__(self, problem, x0, t0: float, theta0, tau0, env: Any = None, *, options: SQPOptions | None = None,
                  hessian: Any = None, min_first_interval: float = 0.0) -> SQPResult:
+        """Solve the step with the shadow, then the applied optimizer; the applied result with the shadow's BFGS."""
         tic = time.perf_counter()
         ours = self.shadow(problem, x0, t0, theta0, tau0, env, options=options, hessian=hessian,
                            min_first_interval=min_first_interval)
