@@ -323,7 +323,8 @@ def nonlinear_constraints(evaluation, jacobian: bool = False) -> tuple[np.ndarra
     traj = evaluation.trajectory
     lay = P.layout
     off = lay.offsets
-    vals, rows = [], []
+    vals: list[float] = []
+    rows: list[np.ndarray] = []
     n = traj.x.shape[1]
     for c in P.constraints.nonlinear:
         if isinstance(c, TerminalConstraint):

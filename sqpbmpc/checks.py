@@ -166,8 +166,8 @@ def check_derivatives(obj, x, theta=None, env=None) -> list[DerivativeCheck]:
             )
     elif isinstance(obj, TerminalCost):
         if obj.grad_x_supplied:
-            f = lambda y: np.atleast_1d(obj.fun(y, env))  # noqa: E731
-            out.append(_compare("grad_x", obj.grad_x(x, env), _richardson_jacobian(f, x)[0]))
+            f_term = lambda y: np.atleast_1d(obj.fun(y, env))  # noqa: E731
+            out.append(_compare("grad_x", obj.grad_x(x, env), _richardson_jacobian(f_term, x)[0]))
     elif isinstance(obj, SwitchCost):
         if obj.grad_supplied:
             g_cur, g_prev = obj.grad(x, th)

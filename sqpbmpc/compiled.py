@@ -208,7 +208,7 @@ class CompiledModel:
         self._rhs = rhs
         self._jac = jac
         self._empty_env = env0
-        self._name = name or getattr(getattr(rhs, "py_func", None), "__name__", "compiled model")
+        self._name: str = name or str(getattr(getattr(rhs, "py_func", None), "__name__", "compiled model"))
         self._entries = None
         self._in_place = bool(in_place)
         self._time = bool(time)

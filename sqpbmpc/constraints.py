@@ -352,9 +352,9 @@ class PathConstraint:
                 Jp = fd_row_jacobians(lambda P: self.fun(X, P, env), Th)
             return Jx, [Jp[interval == i] for i in range(len(thetas))]
         Jx = np.array([self.jac_x(X[k], thetas[interval[k]], env) for k in range(K)]).reshape(K, -1, n)
-        Jp = [np.array([self.jac_params(X[k], th, env) for k in np.nonzero(interval == i)[0]]).reshape(
+        Jps = [np.array([self.jac_params(X[k], th, env) for k in np.nonzero(interval == i)[0]]).reshape(
             -1, Jx.shape[1], th.shape[0]) for i, th in enumerate(thetas)]
-        return Jx, Jp
+        return Jx, Jps
 
 
 @dataclass(frozen=True)

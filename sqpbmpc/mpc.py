@@ -101,9 +101,9 @@ STEP_FAULTS = {
     "invalid-plan": "the SQP returned a non-finite or infeasible plan; it was discarded and the previous one held",
 }
 
-_SQP_STATUS = {SQPStatus.CONVERGED: "converged", SQPStatus.SMALL_STEP: "converged",
-               SQPStatus.SMALL_DECREASE: "converged", SQPStatus.MAX_ITER: "iteration-budget",
-               SQPStatus.MAX_TIME: "time-budget", SQPStatus.NO_DESCENT: "stalled"}
+_SQP_STATUS: dict[int, str] = {SQPStatus.CONVERGED: "converged", SQPStatus.SMALL_STEP: "converged",
+                               SQPStatus.SMALL_DECREASE: "converged", SQPStatus.MAX_ITER: "iteration-budget",
+                               SQPStatus.MAX_TIME: "time-budget", SQPStatus.NO_DESCENT: "stalled"}
 
 
 @dataclass(frozen=True)
@@ -218,7 +218,7 @@ class MPCController:
         options = SQPOptions.for_mpc() if options is None else options
         if not isinstance(options, SQPOptions):
             raise InvalidArgumentError(f"options must be an SQPOptions, not {type(options).__name__}")
-        changes = {}
+        changes: dict[str, Any] = {}
         if max_iter is not None:
             changes["max_iter"] = max_iter
         if max_time is not None:
@@ -255,7 +255,7 @@ class MPCController:
     @property
     def plan(self) -> tuple[list, np.ndarray] | None:
         """The last plan ``(theta, tau)``, or ``None`` before the first step."""
-        if self._theta is None:
+        if self._theta is None or self._tau is None:  # both set by the first step
             return None
         return [th.copy() for th in self._theta], self._tau.copy()
 
@@ -285,7 +285,7 @@ class MPCController:
         P = self.problem
         N, H = P.n_switches, P.horizon
         lay = P.layout
-        if self._theta is None:
+        if self._theta is None or self._tau is None:  # both set by the first step
             return self.initial_plan(t) + (None,)
         k = int(np.searchsorted(self._tau, t, side="right"))
         theta: list = []
@@ -303,8 +303,9 @@ class MPCController:
     def _shift_hessian(self, k: int) -> np.ndarray | None:
         P = self.problem
         lay = P.layout
-        if k == 0:
-            return self._hessian
+        hess = self._hessian
+        if k == 0 or hess is None:
+            return hess
         if len(set(lay.n_params)) != 1:
             return None
         n_theta, N = lay.n_theta, lay.n_switches
@@ -318,7 +319,7 @@ class MPCController:
                 old[n_theta + i] = n_theta + i + k
         B = DampedBFGS(P.variable_scale).initial()
         keep = np.nonzero(old >= 0)[0]
-        B[np.ix_(keep, keep)] = self._hessian[np.ix_(old[keep], old[keep])]
+        B[np.ix_(keep, keep)] = hess[np.ix_(old[keep], old[keep])]
         return B
 
     def plan_is_valid(self, t: float, theta, tau) -> bool:

@@ -44,8 +44,10 @@ __all__ = [
 def _is_number(value) -> bool:
     """Whether a cost's return value is one real number (what the evaluation converts with ``float``)."""
     try:
-        return (isinstance(value, (numbers.Real, np.generic, np.ndarray)) and np.size(value) == 1
-                and np.asarray(value).dtype.kind in "biuf")
+        if not isinstance(value, (numbers.Real, np.generic, np.ndarray)):
+            return False
+        arr = np.asarray(value)
+        return arr.size == 1 and arr.dtype.kind in "biuf"
     except Exception:  # an object NumPy cannot even look at
         return False
 
@@ -835,6 +837,7 @@ class SwitchedProblem:
         """
         x, t0, z = self._prepare(x0, t0, theta, tau)
         ev = self.evaluate(x, t0, z, env, gradient=True)
+        assert ev.gradient is not None  # evaluated with its gradient
         return ev.fun, ev.gradient
 
     def simulate(self, x0, t0, theta, tau, env: Any = None) -> Trajectory:

@@ -101,7 +101,7 @@ class SQPResult:
         Seconds spent in forward simulations, adjoint sweeps, QP backends, and overall.
     trajectory : Trajectory
         The simulated returned plan.
-    z : ndarray
+    z : ndarray or None
         The returned plan as the relative decision vector ``(theta, tau - t0)``.
     constraint_violation : float
         Largest violation of the nonlinear constraints at the returned plan
@@ -130,7 +130,7 @@ class SQPResult:
     time_qp: float
     time_total: float
     trajectory: Any = None
-    z: np.ndarray = None  # relative decision vector (theta, tau - t0)
+    z: np.ndarray | None = None  # relative decision vector (theta, tau - t0)
     constraint_violation: float = 0.0
 
     def __repr__(self) -> str:

@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Literal, overload
 
 import numpy as np
 
@@ -219,7 +219,13 @@ class _SQPSolver:
         self.counters.t_adj += ev.time_backward
         return ev
 
-    def constraints_at(self, ev: Evaluation, jac: bool) -> tuple[np.ndarray, np.ndarray]:
+    @overload
+    def constraints_at(self, ev: Evaluation, jac: Literal[True]) -> tuple[np.ndarray, np.ndarray]: ...
+
+    @overload
+    def constraints_at(self, ev: Evaluation, jac: bool) -> tuple[np.ndarray, np.ndarray | None]: ...
+
+    def constraints_at(self, ev: Evaluation, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """Values :math:`h` (and Jacobian) of the nonlinear constraints at an evaluated point."""
         if not self.nonlinear:
             return _NONE, np.zeros((0, self.problem.layout.size))
@@ -288,6 +294,7 @@ class _SQPSolver:
         chain is tried.
         """
         cnt, deadline = self.counters, self.deadline
+        assert self.qp is not None and self.bfgs is not None  # set by run before the first step
         for k, (name, backend) in enumerate(self.chain):
             opts = self.qp_opts[name]
             if backend is None and name in TIME_LIMIT_OPTION and math.isfinite(deadline):
@@ -352,6 +359,7 @@ class _SQPSolver:
 
     def gradient_step(self, z: np.ndarray, g: np.ndarray, phi0: float):
         """The safe first-order fallback: reset the curvature and search along the projected gradient."""
+        assert self.bfgs is not None  # set by run before the first step
         self.bfgs.reset()
         d = self.project(z - g / np.diag(self.bfgs.B)) - z
         if g @ d < 0.0:
@@ -374,6 +382,7 @@ class _SQPSolver:
         else:
             kkt = self.chi(w, g)
         h = self.h
+        assert self.bfgs is not None  # set by run before the first result
         return SQPResult(
             theta=lay.unpack_theta(w), tau=tau, fun=ev.fun if ev is not None else math.nan,
             x=np.concatenate((w[:nt], tau)), jac=g, success=status.converged, status=status,
@@ -394,10 +403,11 @@ class _SQPSolver:
                                       max_condition=options.bfgs_max_condition, B=hessian)
         z = self.feasible.project(start)
         if has_rows and not self.admissible(z):
-            z = self.restore_rows(z)
-            if z is None:
+            restored = self.restore_rows(z)
+            if restored is None:
                 return self.result(self.feasible.project(start), None, SQPStatus.INFEASIBLE_START, 0,
                                    "no QP backend found a plan that meets the linear constraints")
+            z = restored
         try:
             ev = self.evaluate(z, True)
             h, Jh = self.constraints_at(ev, True)
@@ -413,6 +423,7 @@ class _SQPSolver:
         nit = 0
         while nit < options.max_iter:
             g = ev.grad
+            assert g is not None  # every iterate is evaluated with its gradient
             if not (has_rows or nonlinear):
                 self.stationarity = self.chi(z, g)
                 if self.stationarity <= options.tol:
@@ -436,6 +447,7 @@ class _SQPSolver:
                 if nonlinear:
                     if lam is not None and lam.size:
                         self.mu = max(self.mu, 1.5 * float(np.max(lam)))
+                    assert step_qp.slack is not None  # the QP has slacks with nonlinear constraints
                     if np.max(step_qp.slack, initial=0.0) > options.constraint_tol and self.mu < options.max_penalty:
                         self.mu = min(10.0 * self.mu, options.max_penalty)  # the linearization cannot be met
             phi0 = self.merit(ev, h)
@@ -474,6 +486,7 @@ class _SQPSolver:
                 status = SQPStatus.NO_DESCENT
                 break
             step = z_new - z
+            assert ev_new.grad is not None  # gradient_of added it
             y = ev_new.grad - g
             if nonlinear and lam is not None:
                 y = y + (Jh_new - Jh).T @ lam  # the change of the Lagrangian's gradient
@@ -496,6 +509,7 @@ class _SQPSolver:
                 status = SQPStatus.SMALL_DECREASE
                 break
         else:
+            assert ev.grad is not None  # every iterate is evaluated with its gradient
             if not (has_rows or nonlinear) and self.chi(z, ev.grad) <= options.tol:
                 status = SQPStatus.CONVERGED
         notes = []

@@ -331,7 +331,7 @@ def _headline(summ: list[_ConfigSummary]) -> dict:
     equal = [s for s in fin if s.cost_geomean <= threshold]
     fastest = min(equal, key=lambda s: s.step_median)
     qp = [s for s in equal if s.method in QP_METHODS]
-    methods = {}
+    methods: dict[str, Any] = {}
     for s in sorted(fin, key=lambda s: s.step_median):
         methods.setdefault(s.method, s)
     pareto = [s for s in sorted(fin, key=lambda s: (s.step_median, s.cost_geomean))

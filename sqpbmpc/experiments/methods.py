@@ -137,6 +137,7 @@ class ProjectedGradient(OuterMethod):
         status, nit = SQPStatus.MAX_ITER, 0
         while nit < opt.max_iter:
             g = ev.grad
+            assert g is not None  # every iterate is evaluated with its gradient
             if step.chi(z, g) <= opt.tol:
                 status = SQPStatus.CONVERGED
                 break
@@ -173,6 +174,7 @@ class ProjectedGradient(OuterMethod):
                 status = SQPStatus.SMALL_DECREASE
                 break
         else:
+            assert ev.grad is not None  # every iterate is evaluated with its gradient
             if step.chi(z, ev.grad) <= opt.tol:
                 status = SQPStatus.CONVERGED
         return self.result(step, z, ev, status, nit)
@@ -235,7 +237,7 @@ class ScipyMethod(OuterMethod):
             for k in range(N - 1):
                 A[k, nt + k], A[k, nt + k + 1] = 1.0, -1.0
             constraints.append(LinearConstraint(A, -np.inf, 0.0))
-        state = {"nit": 0, "stop": None}
+        state: dict[str, Any] = {"nit": 0, "stop": None}
 
         def callback(intermediate_result):
             # The SQP's first-order test at every feasible iterate, and the time budget.
@@ -371,7 +373,7 @@ def make_optimizer(method: str, scenario=None, qp_solver: str | Callable = DEFAU
     raise InvalidArgumentError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
 
 
-def make_controller(method: str, scenario, qp_solver: str | Callable | None = DEFAULT_QP_SOLVER,
+def make_controller(method: str, scenario, qp_solver: str | Callable = DEFAULT_QP_SOLVER,
                     options: SQPOptions | None = None, *, optimizer: Callable[..., SQPResult] | None = None,
                     **kwargs) -> MPCController:
     """The controller of an outer method for a reference scenario.

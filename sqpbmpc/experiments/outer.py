@@ -81,6 +81,7 @@ class Objective:
         ev = self(z, True)
         if ev is None:
             return BLOWUP_COST, np.zeros_like(z)
+        assert ev.grad is not None  # evaluated with its gradient
         return ev.fun, ev.grad
 
     def cached(self, z: np.ndarray) -> Evaluation | None:
@@ -212,6 +213,7 @@ class OuterMethod:
         if ev is None:
             return self.result(step, zp, None, SQPStatus.SIMULATION_FAILED, nit,
                                "the returned plan could not be simulated", viol)
+        assert ev.grad is not None  # evaluated with its gradient
         chi = step.chi(zp, ev.grad)
         status = SQPStatus(status)
         if chi <= step.options.tol:

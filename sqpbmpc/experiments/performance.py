@@ -179,6 +179,7 @@ def _bench_qp(rep: BenchReport, quick: bool) -> dict:
             if not found:
                 fails += 1
             else:
+                assert sol.x is not None  # found: the last solve returned a finite point
                 errs.append(float(np.max(np.abs(sol.x - ref))))
             times.append(best)
         per[name] = float(np.median(times))
@@ -220,6 +221,7 @@ def _closed_loop(problem: str, env: str | None, N: int, duration: float, qp_solv
     """One closed loop (to the goal for navigation): the solve times of its warm-started steps, and its log."""
     case = Case(problem, env, N, qp_solver, duration=duration, method=method)
     log = run_case(case, progress=False, keep_plans=False).log
+    assert log is not None  # run_case keeps the log
     return log.column("solve_time")[1:], log  # the first step is cold
 
 

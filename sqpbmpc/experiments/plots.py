@@ -86,7 +86,9 @@ def plot_case(result, n_plans: int = 6):
     else:
         draw_environment(ax, result.case.env)
     ax.plot(log.x[:, 0], log.x[:, 1], color="tab:blue", lw=2, label="closed loop")
-    picks = np.linspace(0, len(log.plans) - 1, min(n_plans, len(log.plans))).astype(int) if log.plans else []
+    picks: np.ndarray | list[int] = (
+        np.linspace(0, len(log.plans) - 1, min(n_plans, len(log.plans))).astype(int) if log.plans else []
+    )
     for k in picks:
         _, _, xp = log.plans[k]
         ax.plot(xp[:, 0], xp[:, 1], color="tab:orange", lw=1, alpha=0.8)

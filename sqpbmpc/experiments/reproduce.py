@@ -101,7 +101,7 @@ def _normalized(costs: dict) -> dict:
 def _figures(outdir: Path, results) -> dict:
     from .plots import bar_chart, draw_environment, draw_orbit_field, figure, matplotlib_available
 
-    figs = {}
+    figs: dict = {}
     if not results or not matplotlib_available():  # matplotlib is the optional 'plot' extra
         return figs
     orbit = [r for r in results if r.case.problem == "orbit" and not r.case.overrides]
@@ -230,7 +230,7 @@ def _claims(results) -> list[dict]:
             measured=", ".join(f"{s['env']}: {'collision' if s['collision'] else 'no collision'}"
                                f"{', goal' if s['success'] else ''}" for s in zero),
             holds=all(s["collision"] for s in zero if s["env"] in ("forest", "zigzag")) if zero else None))
-        per_env = {}
+        per_env: dict[str, dict[int, float]] = {}
         for s in nav:
             per_env.setdefault(s["env"], {})[s["switches"]] = s["closed_loop_cost"]
         ok_envs = [e for e, c in per_env.items() if 0 in c and len(c) > 1 and all(v <= c[0] for n, v in c.items() if n)]

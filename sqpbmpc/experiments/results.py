@@ -215,7 +215,7 @@ class ResultRow:
 
 
 _FIELDS = fields(ResultRow)
-_TYPES = {f.name: f.type for f in _FIELDS}
+_TYPES: dict[str, str] = {f.name: str(f.type) for f in _FIELDS}  # annotations are strings (postponed)
 #: The columns kept under a second name, and their types: derived from a stored column.
 DERIVED_COLUMNS: dict[str, str] = {"success": "bool", "sqp_iters_median": "float", "step_median_ms": "float",
                                    "step_p90_ms": "float"}

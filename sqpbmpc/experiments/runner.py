@@ -201,10 +201,12 @@ def _orbit_metrics(sc, log: ClosedLoopLog) -> dict:
     """Radius and speed errors over the last 5 s of the run (on the fine trajectory)."""
     c = np.asarray(sc.params["center"], dtype=float)
     r_d, v_star = float(sc.params["r_d"]), float(sc.params["v_star"])
-    window = log.t >= log.t[-1] - 5.0 - 1e-9
-    radius = np.hypot(log.x[window, 0] - c[0], log.x[window, 1] - c[1])
+    t, x, sample_step = log.t, log.x, log.sample_step
+    assert t is not None and x is not None and sample_step is not None  # filled in by the closed loop
+    window = t >= t[-1] - 5.0 - 1e-9
+    radius = np.hypot(x[window, 0] - c[0], x[window, 1] - c[1])
     idx = np.nonzero(window)[0]
-    speed = np.array([sc.controls(log.x[j], log.rows[log.sample_step[j]]["theta"])[0] for j in idx])
+    speed = np.array([sc.controls(x[j], log.rows[sample_step[j]]["theta"])[0] for j in idx])
     r_err = float(np.max(np.abs(radius - r_d)))
     v_err = float(np.max(np.abs(speed - v_star)))
     return dict(task_success=bool(r_err <= 0.1 and v_err <= 0.1), final_radius_error=r_err,
@@ -236,7 +238,7 @@ def _base_row(case: Case) -> dict:
                 ftol=float(getattr(opt, "ftol", 0.0)), variant=case.variant or "", overrides=case.overrides_text)
 
 
-_NAN_MEASURES = dict(
+_NAN_MEASURES: dict[str, Any] = dict(
     qp_success_rate=math.nan, outer_success_rate=math.nan, kkt_converged_rate=math.nan,
     kkt_residual_median=math.nan, iterations_median=math.nan, qp_time_median_s=math.nan, qp_time_p90_s=math.nan,
     qp_time_per_solve_median_s=math.nan, step_time_median_s=math.nan, step_time_p90_s=math.nan,
@@ -289,6 +291,7 @@ def _measure(case: Case, sc, log: ClosedLoopLog, recs: list[dict], setup: float,
     else:
         goal = np.asarray(sc.params["goal"])
         reached = bool(log.stopped_early)
+        assert log.t is not None and log.x is not None  # filled in by the closed loop
         task = dict(task_success=reached and not log.collision,
                     time_to_goal_s=float(log.t[-1]) if reached else math.nan,
                     final_goal_distance=float(np.hypot(*(log.x[-1, :2] - goal))),
