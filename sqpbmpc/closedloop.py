@@ -73,9 +73,10 @@ class ClosedLoopLog:
     """
 
     rows: list = field(default_factory=list)
-    t: np.ndarray = None
-    x: np.ndarray = None
-    sample_step: np.ndarray = None
+    # Empty until a run fills them (simulate_closed_loop always does).
+    t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    x: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    sample_step: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     plans: list = field(default_factory=list)
     closed_loop_cost: float = 0.0
     collision: bool = False
