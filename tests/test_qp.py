@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import qpsolvers
 from scipy.optimize import minimize, nnls
+from sqpbmpc.problems import navigation_problem, orbit_problem
 
 import sqpbmpc
-from sqpbmpc.problems import navigation_problem, orbit_problem
 from sqpbmpc.qp import QPSubproblem, available_qp_solvers
 
 BACKENDS = available_qp_solvers()
