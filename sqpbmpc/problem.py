@@ -394,7 +394,7 @@ class SwitchedProblem:
         if compiled is not None and not isinstance(compiled, CompiledModel):
             raise ProblemDefinitionError(f"compiled must be a CompiledModel or None, got {type(compiled).__name__}")
         if compiled is None and behaviors[0].model_builder is not None:
-            compiled = behaviors[0].model_builder(behaviors, self._running, self._name)
+            compiled = behaviors[0].model_builder(behaviors, self._running, name)
         self._compiled = compiled
         self._python_model = PythonModel(self._behaviors, self._running)
         try:

@@ -1176,12 +1176,12 @@ def compiled_model(behaviors: Sequence[SymbolicBehavior], running_costs, name: s
             pairs.append((b._spec, c._spec))
         cases.append(index[k])
     key = _digest("model", *(k for pair in index for k in pair), *cases, width)
-    model = _COMPILED.get(key)
-    if model is None:
+    label = name or " / ".join(dict.fromkeys(b.name for b in behaviors))
+    model = _COMPILED.get((key, label))
+    if model is None:  # the generated module (and its machine code) is shared by every label
         mod = _load(key, "model", lambda cache: _kernel_source(pairs, cases, cache))
-        label = name or " / ".join(dict.fromkeys(b.name for b in behaviors))
         model = _SymbolicModel(mod, np.zeros((0, width or 2)), label)
-        _COMPILED[key] = model
+        _COMPILED[key, label] = model
     return model
 
 

@@ -118,7 +118,7 @@ def test_terminal_and_switch_costs_are_exact(rng):
 
 def test_same_model_in_other_symbols_is_one_model():
     a, b, c, s, o = sp.symbols("a b c s o")
-    other = symbolic.behavior([a, b, c], [s, o], [s * sp.cos(c), s * sp.sin(c), o])
+    other = symbolic.behavior([a, b, c], [s, o], [s * sp.cos(c), s * sp.sin(c), o], name="arc")
     assert other._spec.key == _arc()._spec.key
     assert symbolic.compiled_model([other], symbolic.running_cost([a, b, c], [s, o], s ** 2)) is \
         symbolic.compiled_model([_arc()], symbolic.running_cost(STATE, [v, w], v ** 2))
@@ -181,7 +181,7 @@ def test_a_problem_of_symbolic_parts_gets_its_compiled_model():
     psi = symbolic.terminal_cost(STATE, x ** 2)
     P = SwitchedProblem(behs, costs, psi, 2.0)
     assert isinstance(P.compiled, sqpbmpc.CompiledModel)
-    assert P.compiled is symbolic.compiled_model(behs, costs)  # one model per string and process
+    assert P.compiled is symbolic.compiled_model(behs, costs)  # one model per string and label in a process
     plain = sqpbmpc.Behavior(lambda xx, th: np.zeros(3), 2)
     assert SwitchedProblem([plain, behs[1], behs[2]], costs, psi, 2.0).compiled is None
 
