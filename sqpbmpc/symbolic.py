@@ -1091,7 +1091,7 @@ class _SymbolicModel(CompiledModel):
         return self._module.forward, self._module.adjoint
 
 
-_COMPILED: dict[str, CompiledModel] = {}
+_COMPILED: dict[tuple[str, str], CompiledModel] = {}
 
 
 def compiled_model(behaviors: Sequence[SymbolicBehavior], running_costs, name: str | None = None) -> CompiledModel:
