@@ -195,12 +195,17 @@ def simulate_closed_loop(controller: MPCController, x0, t0: float, duration: flo
         if keep_plans and res is not None and res.trajectory is not None:
             log.plans.append((t, res.trajectory.t, res.trajectory.x))
         # The true plant under the applied behavior, RK4 with fine steps on the state
-        # augmented by the accumulated cost, y = (x, q), dq/dt = L.
-        def plant(y, f=beh.dynamics, L=cost_fn, th=th, env=env):
-            return np.append(f(y[:-1], th), L(y[:-1], th, env))
+        # augmented by the accumulated cost, y = (x, q), dq/dt = L; behaviors and costs
+        # that are time_dependent (sqpbmpc.symbolic) get the stage's absolute time.
+        bt, ct = getattr(beh, "time_dependent", False), getattr(P.running_costs[step.behavior], "time_dependent",
+                                                                 False)
+
+        def plant(s, y, f=beh.dynamics, L=cost_fn, th=th, env=env, bt=bt, ct=ct):
+            xs_ = y[:-1]
+            return np.append(f(xs_, th, s) if bt else f(xs_, th), L(xs_, th, env, s) if ct else L(xs_, th, env))
 
         for _ in range(substeps):
-            y = rk4_step(plant, np.append(x, log.closed_loop_cost), h)
+            y = rk4_step(plant, np.append(x, log.closed_loop_cost), h, ts[-1])
             if not np.all(np.isfinite(y)):
                 raise SimulationError(
                     f"the true plant became non-finite under behavior {step.behavior} "

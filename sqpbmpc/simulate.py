@@ -51,22 +51,29 @@ RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
 RK4_C = (0.0, 0.5, 0.5, 1.0)
 
 
-def rk4_step(f, x, h):
-    r"""One classical RK4 step of :math:`\dot x = f(x)`: the scheme of :func:`rk4_forward` for one step.
+def rk4_step(f, x, h, t=None):
+    r"""One classical RK4 step of :math:`\dot x = f(x)` (or :math:`f(t, x)`): the scheme of :func:`rk4_forward`.
 
     .. math::
 
         k_1 = f(x),\ k_2 = f(x + \tfrac h2 k_1),\ k_3 = f(x + \tfrac h2 k_2),\ k_4 = f(x + h k_3),
         \qquad x^+ = x + \tfrac h6 (k_1 + 2 k_2 + 2 k_3 + k_4).
 
-    Only arithmetic, so ``x`` may be a NumPy array or a symbolic vector (CasADi).
-    The closed-loop plant (:func:`~sqpbmpc.simulate_closed_loop`) and the
-    CasADi baseline use it.
+    With ``t`` given, ``f`` is called as ``f(s, x)`` at the stage times
+    :math:`s = t, t + h/2, t + h/2, t + h`. Only arithmetic, so ``x`` may be a
+    NumPy array or a symbolic vector (CasADi). The closed-loop plant
+    (:func:`~sqpbmpc.simulate_closed_loop`) and the CasADi baseline use it.
     """
-    k1 = f(x)
-    k2 = f(x + 0.5 * h * k1)
-    k3 = f(x + 0.5 * h * k2)
-    k4 = f(x + h * k3)
+    if t is None:
+        def g(c, y):
+            return f(y)
+    else:
+        def g(c, y):
+            return f(t + c * h, y)
+    k1 = g(0.0, x)
+    k2 = g(0.5, x + 0.5 * h * k1)
+    k3 = g(0.5, x + 0.5 * h * k2)
+    k4 = g(1.0, x + h * k3)
     return x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
 
 

@@ -228,3 +228,19 @@ def test_the_run_covers_the_whole_periods_that_fit_in_the_duration(duration, n):
     assert (duration, n) != (0.3, 3) or math.floor(duration / DT) == 2  # the case the slack is for
     log = simulate_closed_loop(_ctl(), [0.0, 0.0], 0.0, duration, substeps=1, keep_plans=False)
     assert len(log.rows) == n and log.t[-1] == pytest.approx(n * DT, abs=1e-12) and log.t[-1] <= duration + 1e-12
+
+
+def test_time_dependent_symbolic_parts_see_the_absolute_time_in_the_closed_loop():
+    """x' = v t and L = t^2 (v pinned at 1): x(T) = x0 + T^2/2 and the cost T^3/3, exact for RK4."""
+    sp = pytest.importorskip("sympy")
+    from sqpbmpc import symbolic
+
+    x, v = sp.symbols("x v")
+    beh = symbolic.behavior([x], [v], [v * symbolic.t], name="ramp")
+    cost = symbolic.running_cost([x], [v], symbolic.t ** 2)
+    P = sqpbmpc.SwitchedProblem([beh], cost, symbolic.terminal_cost([x], 0 * x), 0.5, params_lower=[1.0],
+                                params_upper=[1.0])
+    ctl = sqpbmpc.MPCController(P, 0.1)
+    log = sqpbmpc.simulate_closed_loop(ctl, [0.25], 0.0, 1.0)
+    assert log.x[-1, 0] == pytest.approx(0.25 + 0.5, rel=1e-12)
+    assert log.closed_loop_cost == pytest.approx(1.0 / 3.0, rel=1e-12)
