@@ -138,8 +138,14 @@ def tolerance_options(solver: str, tol: float | None) -> dict:
     -------
     dict
         Keyword options for :func:`qpsolvers.solve_problem` (empty for backends
-        that solve to machine precision, such as ``quadprog``, or are unknown).
+        that solve to machine precision, such as ``quadprog``, or are unknown),
+        with the backend's quiet settings. For HiGHS, whose once-per-process
+        banner no option can stop, the banner is also printed out of sight
+        here, so that a direct :func:`qpsolvers.solve_problem` call with these
+        options prints nothing either.
     """
+    if solver == "highs":
+        _silence_highs_banner()
     opts = dict(_QUIET.get(solver, {}))
     if tol is not None and solver in _TOLERANCE_NAMES:
         opts.update(_TOLERANCE_NAMES[solver](float(tol)))

@@ -331,6 +331,19 @@ def test_a_highs_solve_prints_nothing(capfd):
     assert proc.stdout == "", proc.stdout
 
 
+@pytest.mark.skipif("highs" not in qpsolvers.available_solvers, reason="needs HiGHS")
+def test_a_direct_qpsolvers_call_with_the_library_options_prints_nothing():
+    """sqpbmpc bench calls qpsolvers itself with tolerance_options: no banner there either (fresh process)."""
+    code = ("import numpy as np, qpsolvers\n"
+            "from sqpbmpc.qp import tolerance_options\n"
+            "prob = qpsolvers.Problem(np.eye(2), np.ones(2), lb=-np.ones(2), ub=np.ones(2))\n"
+            "x = qpsolvers.solve_problem(prob, solver='highs', **tolerance_options('highs', 1e-10)).x\n"
+            "assert np.allclose(x, -1.0)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(ROOT), timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == "", proc.stdout
+
+
 @pytest.mark.skipif("proxqp" not in qpsolvers.available_solvers, reason="needs ProxQP")
 def test_proxqp_solves_are_reproducible_and_hit_active_bounds():
     """The same QP gives the same bits on every call (the dense backend does not), and meets its bounds."""
