@@ -313,6 +313,13 @@ def test_the_backend_wrappers_reports_of_a_failed_solve_are_filtered():
     assert not [w for w in seen if "OSQP exited" in str(w.message)], [str(w.message) for w in seen]
 
 
+def _prints_nothing_in_a_fresh_process(code: str) -> None:
+    """Run ``code`` in a new interpreter (HiGHS prints its banner once per process) and check its standard output."""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(ROOT), timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == "", proc.stdout
+
+
 @pytest.mark.skipif("highs" not in qpsolvers.available_solvers, reason="needs HiGHS")
 def test_a_highs_solve_prints_nothing(capfd):
     res = solve_sqp(_small_qp_problem(), [0.0], 0.0, [[0.2], [0.3]], [1.0], qp_solver="highs")
@@ -326,9 +333,7 @@ def test_a_highs_solve_prints_nothing(capfd):
             "                            params_lower=[0.0], params_upper=[1.0])\n"
             "r = sqpbmpc.solve_sqp(P, [0.0], 0.0, [[0.2], [0.3]], [1.0], qp_solver='highs')\n"
             "assert r.success\n")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(ROOT), timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout == "", proc.stdout
+    _prints_nothing_in_a_fresh_process(code)
 
 
 @pytest.mark.skipif("highs" not in qpsolvers.available_solvers, reason="needs HiGHS")
@@ -339,9 +344,7 @@ def test_a_direct_qpsolvers_call_with_the_library_options_prints_nothing():
             "prob = qpsolvers.Problem(np.eye(2), np.ones(2), lb=-np.ones(2), ub=np.ones(2))\n"
             "x = qpsolvers.solve_problem(prob, solver='highs', **tolerance_options('highs', 1e-10)).x\n"
             "assert np.allclose(x, -1.0)\n")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(ROOT), timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout == "", proc.stdout
+    _prints_nothing_in_a_fresh_process(code)
 
 
 @pytest.mark.skipif("proxqp" not in qpsolvers.available_solvers, reason="needs ProxQP")
