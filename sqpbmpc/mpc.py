@@ -68,7 +68,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from ._validation import check_callable, finite_float
-from .exceptions import InvalidArgumentError, ProblemDefinitionError, SQPBMPCError
+from .exceptions import InvalidArgumentError, ProblemDefinitionError, SimulationError, SQPBMPCError
 from .feasible import plan_violation
 from .hessian import DampedBFGS
 from .options import SQPOptions
@@ -241,6 +241,57 @@ class MPCController:
         self._theta_init = problem.layout.unpack_theta(start)
         self.warm_hessian = bool(warm_hessian)
         self.reset()
+        #: Seconds the last :meth:`warmup` took (compiling or loading the kernels), ``None`` before one.
+        self.compile_time: float | None = None
+        if problem.state_dim is not None:
+            try:
+                self.warmup()
+            except SimulationError:  # the zero state cannot be simulated: the first step compiles instead
+                pass
+
+    def warmup(self, x=None, env: Any = None) -> float:
+        """Compile (or load from the disk cache) what the first control step would otherwise pay for.
+
+        Evaluates the cost and gradient of the initial plan at state ``x`` with
+        ``env``: this compiles the problem's kernels (numba) and the
+        optimizer's small loops and checks the model, so that no control step
+        includes JIT time. The controller's own state (plan, Hessian) is not
+        touched. The controller calls it when it is built if the problem
+        declares its state length (:attr:`SwitchedProblem.state_dim
+        <sqpbmpc.SwitchedProblem.state_dim>`, as the unicycle and symbolic
+        behaviors do); otherwise call it with a state.
+
+        Parameters
+        ----------
+        x : array_like, optional
+            A state; default the zero state of the declared length.
+        env : object, optional
+            Sensor data of the kind the steps will receive (``None`` works for
+            compiled models, whose kernels take an empty array for it).
+
+        Returns
+        -------
+        float
+            The seconds it took, also kept in :attr:`compile_time`.
+
+        Raises
+        ------
+        InvalidArgumentError
+            Without ``x`` for a problem that declares no state length, or for a bad ``x``.
+        SimulationError
+            If the initial plan cannot be simulated from ``x``.
+        """
+        P = self.problem
+        if x is None:
+            if P.state_dim is None:
+                raise InvalidArgumentError("warmup needs a state x: the problem declares no state_dim")
+            x = np.zeros(P.state_dim)
+        tic = time.perf_counter()
+        x = P.validate_state(x, "x")
+        theta, tau = self.initial_plan(0.0)
+        P.evaluate(x, 0.0, np.concatenate((P.layout.pack_theta(theta), tau)), env, gradient=True)
+        self.compile_time = time.perf_counter() - tic
+        return self.compile_time
 
     def reset(self) -> None:
         """Forget the previous plan, the curvature and the last step's time (the next step starts cold, at any time)."""

@@ -799,7 +799,8 @@ class SymbolicBehavior(Behavior):
         self._state = _symbols(state, "state")
         self._params = _symbols(params, "params")
         self._exprs = tuple(sp.sympify(e) for e in exprs)
-        super().__init__(self._f, spec.p, jac_x=self._fx, jac_params=self._fp, name=name or "symbolic behavior")
+        super().__init__(self._f, spec.p, jac_x=self._fx, jac_params=self._fp, name=name or "symbolic behavior",
+                         state_dim=spec.n)
 
     def _f(self, x, theta):
         return self._plain.value(x, theta)

@@ -144,3 +144,26 @@ def test_navigation_reaches_goal_without_collision(env, n):
     s = run_case(Case("navigation", env, n), progress=False).summary
     assert s["max_constraint_violation"] == 0.0
     assert s["reached_goal"] and not s["collision"], s
+
+
+def test_a_controller_compiles_when_built_and_warmup_changes_no_step():
+    sc = navigation_problem("gap", 2)
+    assert sc.problem.state_dim == 3
+    built = MPCController(sc.problem, sc.dt, theta0=sc.theta0)
+    assert built.compile_time is not None and built.compile_time > 0.0 and built.plan is None
+    # A problem that declares no state length is warmed up only on request; the steps are the same bits.
+    P = sqpbmpc.SwitchedProblem([sqpbmpc.Behavior(b.dynamics, b.n_params, b.jac_x, b.jac_params)
+                                 for b in sc.problem.behaviors], list(sc.problem.running_costs),
+                                sc.problem.terminal_cost, sc.problem.horizon, params_lower=sc.problem.params_lower,
+                                params_upper=sc.problem.params_upper, steps_per_interval=20)
+    assert P.state_dim is None
+    cold, warm = MPCController(P, sc.dt, theta0=sc.theta0), MPCController(P, sc.dt, theta0=sc.theta0)
+    assert cold.compile_time is None
+    with pytest.raises(InvalidArgumentError, match="warmup needs a state x"):
+        warm.warmup()
+    assert warm.warmup(sc.x0, sc.sense(sc.x0)) > 0.0
+    for k in range(3):
+        a, b = cold.step(sc.x0, 0.1 * k, sc.sense(sc.x0)), warm.step(sc.x0, 0.1 * k, sc.sense(sc.x0))
+        np.testing.assert_array_equal(a.plan_tau, b.plan_tau)
+        np.testing.assert_array_equal(np.concatenate(a.plan_theta), np.concatenate(b.plan_theta))
+        assert a.result.nit == b.result.nit

@@ -125,9 +125,9 @@ def test_a_running_cost_returning_a_vector_is_found_at_the_probe(orbit):
         P.cost(orbit.x0, 0.0, orbit.theta0, orbit.initial_tau())
     with _raises(ProblemDefinitionError, ValueError, msg):
         solve_sqp(P, orbit.x0, 0.0, orbit.theta0, orbit.initial_tau())
-    ctl = MPCController(P, orbit.dt, theta0=orbit.theta0)
-    with _raises(ProblemDefinitionError, ValueError, msg):  # propagates: not a fault the step recovers from
-        ctl.step(orbit.x0, 0.0)
+    # The unicycle problem declares its state length, so the controller's warm-up finds it when it is built.
+    with _raises(ProblemDefinitionError, ValueError, msg):
+        MPCController(P, orbit.dt, theta0=orbit.theta0)
 
 
 def test_terminal_and_switch_costs_returning_non_numbers():
