@@ -512,7 +512,8 @@ class MPCController:
         discards the result: this compiles the optimizer's small loops (the
         projection, the BFGS update) and makes the QP backend's first call, so
         that no control step includes JIT time. The controller's own state
-        (plan, Hessian, position in the string) is not touched; an
+        (plan, Hessian, position in the string, the :attr:`multistart`'s
+        generator and counters) is not touched; an
         :class:`~sqpbmpc.SQPBMPCError` of that run is left to the steps, which
         handle it. The controller calls
         it when it is built if the problem
@@ -558,6 +559,8 @@ class MPCController:
             self._optimize(first, x, 0.0, theta, tau, env, None, dataclasses.replace(self.options, max_iter=2))
         except SQPBMPCError:
             pass
+        if self.multistart is not None:  # the first step draws the seeds a step after reset() draws
+            self.multistart.reset()
         self.compile_time = time.perf_counter() - tic
         return self.compile_time
 

@@ -184,3 +184,16 @@ def test_building_a_controller_compiles_the_optimizers_small_loops_too():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["True", "True"]
+
+
+def test_the_warm_up_leaves_the_multistart_as_reset_does():
+    """The optimizer run of warmup() draws no seeds that the first step would miss: first step == step after reset."""
+    sc = navigation_problem("forest", 2)
+    ctl = MPCController(sc.problem, sc.dt, theta0=sc.theta0, env_filter=sc.env_filter, multistart=sc.multistart)
+    first = ctl.step(sc.x0, 0.0, sc.sense(sc.x0))
+    seen = dict(ctl.multistart.last)
+    ctl.reset()
+    again = ctl.step(sc.x0, 0.0, sc.sense(sc.x0))
+    assert seen == ctl.multistart.last and seen["seeds"] > 0
+    np.testing.assert_array_equal(first.plan_tau, again.plan_tau)
+    assert first.result.fun == again.result.fun
