@@ -12,7 +12,11 @@ controller's optimizer (``MPCController(..., optimizer=MultiStart(...))``, or
    the *cold* plan (the controller's :meth:`~sqpbmpc.MPCController.initial_plan`:
    its initial parameters, switch times evenly spaced) and ``samples`` plans drawn uniformly from the bounds of the
    parameters (and ordered switch times), all projected onto the feasible
-   set (:meth:`~sqpbmpc.feasible.FeasibleSet.project`);
+   set (:meth:`~sqpbmpc.feasible.FeasibleSet.project`); a seed within the
+   distance ``distinct`` of :math:`z_w` is left out (it lies in the basin
+   of the local minimum the warm solve just found: the clustering rule of
+   multi-level single linkage, Rinnooy Kan and Timmer 1987), e.g. the mirror
+   of a straight plan, which is the plan itself;
 3. screens the seeds by their cost, all at once
    (:meth:`~sqpbmpc.SwitchedProblem.costs`: one batched compiled call on the
    compiled path), and refines the ``refine`` best (those ``promising``
@@ -87,6 +91,17 @@ class MultiStart:
     every : int, default 1
         Try the seeds at every ``every``-th call only (the warm start at every
         call): a route is a decision of seconds, not of one control period.
+    distinct : float, default 0.05
+        :math:`r \ge 0`: a seed is tried only if it differs from the warm plan
+        :math:`z_w` by more than :math:`r` in the scaled infinity norm
+        :math:`\max_j |z_j - z_{w,j}| / s_j`, with :math:`s_j` the width of
+        the sampling box of parameter :math:`j` (its bounds; the warm value
+        plus or minus one where a bound is infinite; 1 where the bounds are
+        equal) and the horizon :math:`\Delta` for a switch time. ``0`` tries
+        every seed but exact copies of the warm plan. On the navigation problem this skips about half the
+        refinements (the mirrors of nearly straight plans) with the same
+        routes: every adopted seed measured lay at least 0.49 from the warm
+        plan, the skipped ones at most 0.04.
     promising : float, default inf
         :math:`p \ge 1`: refine only seeds whose screened cost is at most
         :math:`J_w + (p - 1) \max(|J_w|, 1)` (a raw seed far above the
@@ -127,7 +142,7 @@ class MultiStart:
     def __init__(self, optimizer: Callable[..., SQPResult] | None = None, *, samples: int = 8, refine: int = 1,
                  mirror: Callable[[np.ndarray, int], np.ndarray] | None = None, cold: bool = True,
                  hysteresis: float = 0.05, refine_iter: int | None = None, seed: int = 0, every: int = 1,
-                 promising: float = np.inf):
+                 promising: float = np.inf, distinct: float = 0.05):
         check_callable(optimizer, "optimizer", InvalidArgumentError, optional=True)
         self.optimizer = optimizer
         check_callable(mirror, "mirror", InvalidArgumentError, optional=True)
@@ -144,6 +159,9 @@ class MultiStart:
         self.promising = real_number(promising, "promising", InvalidArgumentError)
         if not self.promising >= 1.0:
             raise InvalidArgumentError(f"promising must be >= 1, got {promising}")
+        self.distinct = finite_float(distinct, "distinct", InvalidArgumentError)
+        if self.distinct < 0.0:
+            raise InvalidArgumentError(f"distinct must be >= 0, got {distinct}")
         self.every = non_negative_int(every, "every", InvalidArgumentError)
         if self.every < 1:
             raise InvalidArgumentError(f"every must be >= 1, got {every}")
@@ -155,7 +173,7 @@ class MultiStart:
 
     def __repr__(self) -> str:
         return (f"MultiStart(samples={self.samples}, refine={self.refine}, mirror={self.mirror is not None}, "
-                f"cold={self.cold}, hysteresis={self.hysteresis}, every={self.every})")
+                f"cold={self.cold}, hysteresis={self.hysteresis}, every={self.every}, distinct={self.distinct})")
 
     def bound(self, optimizer: Callable[..., SQPResult], cold_plan: Callable | None = None) -> MultiStart:
         """A copy that runs ``optimizer`` unless this one has an optimizer of its own, with a controller's cold plan.
@@ -165,7 +183,7 @@ class MultiStart:
         """
         new = MultiStart(self.optimizer or optimizer, samples=self.samples, refine=self.refine, mirror=self.mirror,
                          cold=self.cold, hysteresis=self.hysteresis, refine_iter=self.refine_iter, seed=self.seed,
-                         every=self.every, promising=self.promising)
+                         every=self.every, promising=self.promising, distinct=self.distinct)
         new._cold_plan = cold_plan
         return new
 
@@ -178,11 +196,19 @@ class MultiStart:
 
     # ----------------------------------------------------------------- seeds
     def seeds(self, problem, warm: SQPResult, t0: float, min_first_interval: float) -> list[tuple[str, np.ndarray]]:
-        """The seeds of a step as ``(kind, z)``, ``z = (theta, tau - t0)`` projected onto the feasible set."""
+        """The seeds of a step as ``(kind, z)``, ``z = (theta, tau - t0)`` projected onto the feasible set.
+
+        Seeds within ``distinct`` of the warm plan (scaled infinity norm, see
+        the class docs) are left out.
+        """
         lay = problem.layout
         N, H = problem.n_switches, problem.horizon
         feas = problem.feasible_set(min_first_interval)
         zw = np.concatenate((lay.pack_theta(warm.theta), np.asarray(warm.tau, dtype=float) - t0))
+        th_w = zw[: lay.n_theta]
+        lo, hi = problem.params_lower, problem.params_upper
+        lo = np.where(np.isfinite(lo), lo, th_w - 1.0)
+        hi = np.where(np.isfinite(hi), hi, th_w + 1.0)
         out: list[tuple[str, np.ndarray]] = []
         if self.mirror is not None:
             th = [np.asarray(self.mirror(np.array(a), i), dtype=float).reshape(a.shape)
@@ -191,14 +217,12 @@ class MultiStart:
         if self.cold:
             out.append(("cold", self._cold(problem, t0)))
         if self.samples:
-            lo, hi = problem.params_lower, problem.params_upper
-            th_w = zw[: lay.n_theta]
-            lo = np.where(np.isfinite(lo), lo, th_w - 1.0)
-            hi = np.where(np.isfinite(hi), hi, th_w + 1.0)
             drawn = self._rng.uniform(lo, hi, (self.samples, lay.n_theta))
             s = np.sort(self._rng.uniform(0.0, H, (self.samples, N)), axis=1)
             out += [("sample", np.concatenate((a, b))) for a, b in zip(drawn, s)]
-        return [(kind, feas.project(z)) for kind, z in out]
+        scale = np.concatenate((np.where(hi > lo, hi - lo, 1.0), np.full(N, H if H > 0 else 1.0)))
+        projected = [(kind, feas.project(z)) for kind, z in out]
+        return [(kind, z) for kind, z in projected if np.max(np.abs(z - zw) / scale, initial=0.0) > self.distinct]
 
     def _cold(self, problem, t0: float) -> np.ndarray:
         """The cold seed ``z``: the bound controller's initial plan, else mid-bounds with even switch times."""

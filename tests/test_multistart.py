@@ -106,7 +106,8 @@ def test_multistart_closed_loops_are_reproducible():
 def test_arguments_are_checked():
     for kw, match in (({"samples": -1}, "samples"), ({"refine": 1.5}, "refine"), ({"hysteresis": -0.1}, ">= 0"),
                       ({"hysteresis": np.nan}, "hysteresis"), ({"mirror": 3}, "mirror"), ({"optimizer": "sqp"},
-                                                                                          "optimizer")):
+                                                                                          "optimizer"),
+                      ({"distinct": -0.01}, "distinct must be >= 0"), ({"distinct": np.inf}, "distinct")):
         with pytest.raises(InvalidArgumentError, match=match):
             MultiStart(**kw)
     sc = orbit_problem(1)
@@ -159,6 +160,27 @@ def test_only_promising_seeds_are_refined():
         assert ms.last["seeds"] == 1 and ms.last["refined"] == refined, (p, J_seed, J_w)
     with pytest.raises(InvalidArgumentError, match="promising must be >= 1"):
         MultiStart(promising=0.5)
+
+
+def test_seeds_near_the_warm_plan_are_left_out():
+    """A seed within `distinct` of the warm plan (scaled infinity norm) is not tried: the mirror of a straight plan."""
+    import dataclasses
+
+    sc = navigation_problem("gap", 2)
+    P, env = sc.problem, sc.env_filter(sc.sense(sc.x0))[0]
+    warm = SQPOptimizer()(P, sc.x0, 0.0, sc.theta0, sc.initial_tau(0.0), env, min_first_interval=sc.dt)
+    mirror_only = dict(samples=0, cold=False, mirror=MIRROR)
+    w = 0.03  # the mirror moves every w by 2 w = 0.06, i.e. 0.015 of its range [-2, 2]
+    straight = dataclasses.replace(warm, theta=[np.array([th[0], w]) for th in warm.theta])
+    assert MultiStart(**mirror_only).seeds(P, straight, 0.0, sc.dt) == []
+    (kind, z), = MultiStart(distinct=0.01, **mirror_only).seeds(P, straight, 0.0, sc.dt)
+    assert kind == "mirror" and np.allclose(z[1:P.layout.n_theta:2], -w)
+    # an exact copy of the warm plan (the mirror of w = 0) is never tried, not even with distinct = 0
+    flat = dataclasses.replace(warm, theta=[np.array([th[0], 0.0]) for th in warm.theta])
+    assert MultiStart(distinct=0.0, **mirror_only).seeds(P, flat, 0.0, sc.dt) == []
+    # a seed is measured against the horizon in its switch times: samples differ from the warm plan
+    ms = MultiStart(samples=4, cold=False, distinct=0.0)
+    assert len(ms.seeds(P, warm, 0.0, sc.dt)) == 4
 
 
 def test_a_cheaper_seed_that_violates_the_constraints_never_replaces_a_feasible_plan():
