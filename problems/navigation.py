@@ -35,14 +35,14 @@ import numpy as np
 import sympy as sp
 
 from sqpbmpc import InvalidArgumentError, MultiStart, PathConstraint, SwitchedProblem, symbolic
-from sqpbmpc._validation import non_negative_int
+from sqpbmpc._validation import non_negative_float, non_negative_int
 from sqpbmpc.jit import use_compiled
 
 from .common import Scenario, settings
 
 __all__ = ["Environment", "ENVIRONMENTS", "navigation_problem", "navigation_expressions", "navigation_parts",
            "NAVIGATION_DEFAULTS", "STATE", "PARAMS", "range_scan", "clean_scan", "mirror_arc", "scan_segments",
-           "clearance_constraint", "stop_plan"]
+           "segment_rows", "segment_bound", "SEGMENT", "clearance_expression", "clearance_constraint", "stop_plan"]
 
 #: Defaults of ``spec/problems.md``, section 2.
 NAVIGATION_DEFAULTS = dict(
@@ -437,13 +437,48 @@ def scan_segments(points: np.ndarray, join: float = 0.8) -> tuple[np.ndarray, np
     return np.vstack((pts, pts[near])), np.vstack((pts, nxt[near]))
 
 
+def segment_rows(points, join: float = 0.8) -> np.ndarray:
+    """The rows ``(a_x, a_y, b_x, b_y)`` of the segments :func:`scan_segments` makes of a scan.
+
+    The one preparation of the scan for the hard clearance
+    (:func:`clearance_constraint`): the SQP's constraint functions and the
+    CasADi baseline's NLP parameters are both filled from it.
+
+    Returns
+    -------
+    ndarray, shape (k, 4)
+        One segment per row (``k = 0`` for an empty scan or ``None``).
+    """
+    if points is None:
+        return np.zeros((0, 4))
+    a, b = scan_segments(points, join)
+    return np.hstack((a, b))
+
+
+def segment_bound(n_points: int) -> int:
+    """The most segments :func:`scan_segments` makes of ``n_points`` points: each point, and each neighbour pair."""
+    return 2 * int(n_points)
+
+
 def clearance_constraint(margin: float, join: float = 0.8, rho: float = 200.0) -> PathConstraint:
     r"""Hard clearance from the sensed obstacle surface along the whole plan.
 
     At every grid node, :math:`c_k = m^2 - \operatorname{dist}(p, \sigma_k)^2 \le 0` for every
-    segment :math:`\sigma_k` of :func:`scan_segments` (``env`` is the scan), KS-aggregated
-    (see :mod:`sqpbmpc.constraints`). The squared distance to a segment is
-    continuously differentiable, with gradient :math:`2 (p - q)` for the nearest point :math:`q`.
+    segment :math:`\sigma_k = [a_k, b_k]` of :func:`scan_segments` (``env`` is the scan; the
+    rows are :func:`segment_rows`), KS-aggregated (see :mod:`sqpbmpc.constraints`), with
+
+    .. math::
+
+        e = b - a,\quad s = \min\Bigl(\max\Bigl(\frac{(p - a)\cdot e}{|e|^2}, 0\Bigr), 1\Bigr)
+        \ (s = 0 \text{ if } e = 0),\quad
+        \operatorname{dist}(p, \sigma)^2 = |p - a - s e|^2 ,
+
+    and :math:`c = -m^2` at every node when the scan is empty. Written once as a
+    SymPy expression (:func:`sqpbmpc.symbolic.path_constraint`): the SQP runs its
+    generated NumPy functions and exact Jacobians, the CasADi baseline its CasADi
+    translation. The squared distance to a segment is continuously
+    differentiable, with gradient :math:`2 (p - q)` for the nearest point
+    :math:`q = a + s e` (the derivative through :math:`s` vanishes).
 
     Parameters
     ----------
@@ -453,41 +488,29 @@ def clearance_constraint(margin: float, join: float = 0.8, rho: float = 200.0) -
         Largest spacing of neighbouring hits that are joined into a segment.
     rho : float
         KS sharpness (1/m^2).
+
+    Raises
+    ------
+    InvalidArgumentError
+        For a margin or a join spacing that is not a finite number ``>= 0``.
     """
-    cache: dict = {}
+    margin = non_negative_float(margin, "clearance_constraint: margin", InvalidArgumentError)
+    join = non_negative_float(join, "clearance_constraint: join", InvalidArgumentError)
+    return symbolic.path_constraint(STATE, PARAMS, clearance_expression(margin), row=SEGMENT,
+                                    rows=functools.partial(segment_rows, join=join), max_rows=segment_bound,
+                                    empty=-margin**2, rho=rho, name=f"clearance {margin:g} m")
 
-    def segments(pts):
-        """The scan's segments ``a``, ``ab = b - a``, ``|ab|^2`` and where it is positive, built once per scan."""
-        pts = np.asarray(pts, dtype=float)
-        key = (pts.shape, pts.tobytes())
-        if cache.get("key") != key:  # one scan per MPC step, and every node of every plan uses it
-            a, b = scan_segments(pts, join)
-            ab = b - a
-            L2 = np.einsum("ij,ij->i", ab, ab)
-            cache.update(key=key, seg=(a, ab, L2 > 0, np.where(L2 > 0, L2, 1.0)))
-        return cache["seg"]
 
-    def offsets(X, pts):
-        """``p - q`` for every node and segment, ``q`` the segment's point nearest to the node's ``p``: (K, S, 2)."""
-        a, ab, proper, L2 = segments(pts)
-        p = X[:, None, :2]
-        t = np.where(proper, np.einsum("ksi,si->ks", p - a, ab) / L2, 0.0)
-        return p - (a + np.clip(t, 0.0, 1.0)[:, :, None] * ab)
+#: The row symbols of a segment :math:`[a, b]`: :math:`(a_x, a_y, b_x, b_y)`.
+SEGMENT = sp.symbols("a_x a_y b_x b_y", real=True)
 
-    def c(X, Theta, pts):
-        if pts is None or not len(pts):
-            return np.full((X.shape[0], 1), -margin**2)
-        d = offsets(X, pts)
-        return margin**2 - np.einsum("ksi,ksi->ks", d, d)
 
-    def c_x(X, Theta, pts):
-        if pts is None or not len(pts):
-            return np.zeros((X.shape[0], 1, X.shape[1]))
-        d = offsets(X, pts)
-        return np.concatenate((-2.0 * d, np.zeros(d.shape[:2] + (X.shape[1] - 2,))), axis=2)
-
-    def c_theta(X, Theta, pts):
-        m = 1 if pts is None or not len(pts) else len(segments(pts)[0])
-        return np.zeros((X.shape[0], m, Theta.shape[1]))
-
-    return PathConstraint(c, c_x, c_theta, rho=rho, name=f"clearance {margin:g} m", vectorized=True)
+def clearance_expression(margin: float) -> sp.Expr:
+    r"""The clearance :math:`m^2 - \operatorname{dist}(p, [a, b])^2` in :data:`STATE` and :data:`SEGMENT`."""
+    x1, x2, _ = STATE
+    ax, ay, bx, by = SEGMENT
+    ex, ey = bx - ax, by - ay
+    L2 = ex**2 + ey**2
+    u = sp.Piecewise((((x1 - ax) * ex + (x2 - ay) * ey) / L2, L2 > 0), (0, True))
+    s = sp.Min(sp.Max(u, 0), 1)
+    return float(margin) ** 2 - ((x1 - ax - s * ex) ** 2 + (x2 - ay - s * ey) ** 2)

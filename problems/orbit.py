@@ -80,7 +80,9 @@ def orbit_expressions(center=(0.0, 0.0), r_d=2.0, v_d=1.0, rho1=1.0, rho2=0.5, r
     -------
     dict
         ``"controls"``: the unicycle input :math:`(v, \omega_u)`; ``"dynamics"``:
-        :math:`f`; ``"running"``: :math:`L`; ``"terminal"``: :math:`\Psi`.
+        :math:`f`; ``"running"``: :math:`L`; ``"terminal"``: :math:`\Psi`;
+        ``"offset"``: the signed distance from the orbit, :math:`\varrho - r_d`
+        (the goal region of :mod:`sqpbmpc.experiments.variants` bounds it).
     """
     x1, x2, x3 = STATE
     gs, gc, om, r = PARAMS
@@ -99,6 +101,7 @@ def orbit_expressions(center=(0.0, 0.0), r_d=2.0, v_d=1.0, rho1=1.0, rho2=0.5, r
         "dynamics": (v * c, v * s, w),
         "running": float(rho1) / 2 * (v - float(v_d)) ** 2 + float(rho2) / 2 * w**2 + float(rho_r) / 2 * e**2,
         "terminal": float(rho3) / 2 * e**2,
+        "offset": e,
     }
 
 

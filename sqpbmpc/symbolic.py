@@ -111,7 +111,7 @@ import pickle
 import sys
 import types
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import platformdirs
@@ -120,7 +120,9 @@ from sympy.core.function import AppliedUndef
 from sympy.printing.numpy import NumPyPrinter
 
 from ._atomic import atomic_write_text
+from ._validation import check_callable, finite_float
 from .compiled import CompiledModel
+from .constraints import PathConstraint, TerminalConstraint
 from .exceptions import InvalidArgumentError, ProblemDefinitionError
 from .problem import Behavior, RunningCost, SwitchCost, TerminalCost
 
@@ -136,6 +138,10 @@ __all__ = [
     "SymbolicRunningCost",
     "SymbolicTerminalCost",
     "SymbolicSwitchCost",
+    "terminal_constraint",
+    "path_constraint",
+    "SymbolicTerminalConstraint",
+    "SymbolicPathConstraint",
     "compiled_model",
     "model_for",
     "cache_dir",
@@ -306,25 +312,32 @@ def _check_supported(expr: sp.Expr, what: str) -> None:
 class _Spec:
     """The canonical form of one symbolic part: expressions in ``_x``, ``_p`` (``_q``), ``_t``; its key.
 
-    ``kind`` is ``"behavior"``, ``"running"``, ``"terminal"`` or ``"switch"``;
-    ``exprs`` the canonical expressions (the vector field, or one cost); the
-    derivatives are computed on first use (:meth:`derivatives`).
+    ``kind`` is ``"behavior"``, ``"running"``, ``"terminal"``, ``"switch"``,
+    ``"terminal_constraint"`` or ``"path"``; ``exprs`` the canonical
+    expressions (the vector field, one cost, the constraint's components);
+    a path constraint's row symbols become ``_o``; the derivatives are
+    computed on first use (:meth:`derivatives`).
     """
 
     __slots__ = ("kind", "n", "p", "exprs", "width", "timed", "key", "_derivs")
 
-    def __init__(self, kind: str, state, params, exprs, what: str, prev_params=()):
+    def __init__(self, kind: str, state, params, exprs, what: str, prev_params=(), row=()):
         state = _symbols(state, f"{what}: state")
         params = _symbols(params, f"{what}: params")
         prev = _symbols(prev_params, f"{what}: prev_params")
+        row = _symbols(row, f"{what}: row")
         both = (set(state) & set(params)) | (set(state) & set(prev)) | (set(params) & set(prev))
         if both:
             raise ProblemDefinitionError(f"{what}: {_names(both)} cannot be both state and parameter symbols")
+        both = set(row) & (set(state) | set(params))
+        if both:
+            raise ProblemDefinitionError(f"{what}: {_names(both)} cannot be both row and state or parameter symbols")
         X = _canonical("x", len(state))
         P = _canonical("p", len(params))
         Q = _canonical("q", len(prev))
-        mapping = {**dict(zip(state, X)), **dict(zip(params, P)), **dict(zip(prev, Q)), t: _T}
-        allowed = set(X) | set(P) | set(Q) | {_T}
+        R = _canonical("o", len(row))
+        mapping = {**dict(zip(state, X)), **dict(zip(params, P)), **dict(zip(prev, Q)), **dict(zip(row, R)), t: _T}
+        allowed = set(X) | set(P) | set(Q) | set(R) | {_T}
         canon = []
         for e in exprs:
             e = _sympify(e, what)
@@ -334,10 +347,10 @@ class _Spec:
             stray = ce.free_symbols - allowed
             if stray:
                 hint = ("; the time is sqpbmpc.symbolic.t" if any(str(s) == "t" for s in stray) else "")
+                rows = f"row ({_names(row)})" if row else "the row of an env_sum"
                 raise ProblemDefinitionError(
                     f"{what}: the symbol(s) {_names(stray)} are neither state ({_names(state) or 'none'}), "
-                    f"parameters ({_names(tuple(params) + tuple(prev)) or 'none'}), t nor the row of an "
-                    f"env_sum{hint}"
+                    f"parameters ({_names(tuple(params) + tuple(prev)) or 'none'}), t nor {rows}{hint}"
                 )
             _check_supported(e, what)
             canon.append(ce)
@@ -345,21 +358,24 @@ class _Spec:
         if sums and kind not in ("running", "terminal"):
             raise ProblemDefinitionError(
                 f"{what}: environment data (env_sum) can only enter running and terminal costs"
+                + ("; a path constraint reads the environment through its row symbols" if kind == "path" else "")
             )
         widths = {s.width for s in sums}
         if len(widths) > 1:
             raise ProblemDefinitionError(f"{what}: env_sum rows of different widths {sorted(widths)}; the "
                                          "environment is one array")
         timed = any(e.has(_T) for e in canon)
-        if timed and kind == "switch":
-            raise ProblemDefinitionError(f"{what}: a switch cost cannot depend on the time t")
+        if timed and kind in ("switch", "terminal_constraint", "path"):
+            raise ProblemDefinitionError(f"{what}: a {'switch cost' if kind == 'switch' else 'constraint'} "
+                                         "cannot depend on the time t")
         self.kind = kind
         self.n = len(state)
         self.p = len(params)
         self.exprs = tuple(canon)
-        self.width = widths.pop() if widths else 0
+        self.width = widths.pop() if widths else len(row)
         self.timed = timed
-        self.key = _digest(kind, self.n, self.p, len(prev), *(sp.srepr(e) for e in canon))
+        self.key = _digest(kind, self.n, self.p, len(prev), *(sp.srepr(e) for e in canon),
+                           *((len(row),) if row else ()))
         self._derivs: dict[str, sp.Matrix] | None = None
 
     def derivatives(self) -> dict[str, sp.Matrix]:
@@ -372,8 +388,11 @@ class _Spec:
                 d["dx"] = _diff(e, X)
                 d["dp"] = _diff(e, P)
                 d["dt"] = _diff(e, [_T])
-            elif self.kind == "terminal":
+            elif self.kind in ("terminal", "terminal_constraint"):
                 d["dx"] = _diff(e, X)
+            elif self.kind == "path":
+                d["dx"] = _diff(e, X)
+                d["dp"] = _diff(e, P)
             else:
                 d["dp"] = _diff(e, P)
                 d["dq"] = _diff(e, Q)
@@ -559,6 +578,29 @@ def _plain_function(fname: str, args: str, prologue: list[str], shape, outputs, 
     return lines + [""]
 
 
+def _path_function(fname: str, tail: str, outputs) -> list[str]:
+    """A function of ``(X, Th, O)`` evaluating a path constraint's outputs at K nodes and S rows at once.
+
+    ``X`` is ``(K, n)``, ``Th`` ``(K, p)`` (the parameters of each node's
+    interval) and ``O`` ``(S, d)`` (the rows); node ``k`` and row ``r`` give
+    entry ``[k, r]`` of the result, of shape ``(K, S) + tail``. The state and
+    parameter symbols are columns ``(K, 1)``, the row symbols ``(S,)``, and
+    every expression (CSE'd together) is printed for arrays, so it broadcasts
+    to ``(K, S)``.
+    """
+    rep, red = sp.cse([e for _, e in outputs], symbols=sp.numbered_symbols("_s"))
+    used = set().union(*(e.free_symbols for e in red), *(e.free_symbols for _, e in rep))
+    lines = [f"def {fname}(X, Th, O):", "    with numpy.errstate(all='ignore'):",
+             f"        out = numpy.zeros((X.shape[0], O.shape[0]{tail}))"]
+    for sym in sorted(used - {s for s, _ in rep}, key=lambda s: s.name):
+        j = int(sym.name[2:])
+        lines.append(f"        {sym.name} = " + {"_x": f"X[:, {j}, None]", "_p": f"Th[:, {j}, None]",
+                                                   "_o": f"O[:, {j}]"}[sym.name[:2]])
+    lines += [f"        {s} = {_ARRAY.doprint(e)}" for s, e in rep]
+    lines += [f"        {target} = {_ARRAY.doprint(e)}" for (target, _), e in zip(outputs, red) if e != 0]
+    return lines + ["        return out", ""]
+
+
 def _plain_source(spec: _Spec) -> str:
     """The module text of a part's plain NumPy functions (see :func:`_plain_module`)."""
     d = spec.derivatives()
@@ -583,6 +625,14 @@ def _plain_source(spec: _Spec) -> str:
     elif spec.kind == "terminal":
         L += _plain_function("value", "x, env=None, t=0.0", xs + envs, None, [], d["value"][0])
         L += _plain_function("dx", "x, env=None, t=0.0", xs + envs, (n,), _entries("out", d["dx"], True))
+    elif spec.kind == "terminal_constraint":
+        m = len(spec.exprs)
+        L += _plain_function("value", "x, env=None", xs, (m,), _entries("out", d["value"], True))
+        L += _plain_function("dx", "x, env=None", xs, (m, n), _entries("out", d["dx"], False))
+    elif spec.kind == "path":
+        L += _path_function("value", "", [("out[:, :]", d["value"][0])])
+        L += _path_function("dx", f", {n}", [(f"out[:, :, {j}]", e) for j, e in enumerate(d["dx"])])
+        L += _path_function("dp", f", {p}", [(f"out[:, :, {j}]", e) for j, e in enumerate(d["dp"])])
     else:
         thp = [f"thp = _vec(thp, {p}, 'theta_prev')"]
         L += _plain_function("value", "th, thp", ths + thp, None, [], d["value"][0])
@@ -1006,6 +1056,189 @@ class SymbolicSwitchCost(SwitchCost):
         return f"SymbolicSwitchCost({self._expr})"
 
 
+class SymbolicTerminalConstraint(TerminalConstraint):
+    r"""A :class:`~sqpbmpc.TerminalConstraint` :math:`g(x(t_0 + \Delta)) \le 0` from SymPy expressions.
+
+    See :func:`terminal_constraint`. ``fun`` and ``grad`` are the generated
+    NumPy functions of the expressions and of their exact Jacobian.
+    """
+
+    _spec: _Spec
+    _plain: _Plain
+    _state: tuple
+    _exprs: tuple
+
+    def __init__(self, state, exprs, name: str = "terminal"):
+        what = f"terminal constraint {name!r}"
+        if isinstance(exprs, (sp.Basic, int, float)):
+            exprs = [exprs]
+        try:
+            exprs = list(exprs)
+        except TypeError as exc:
+            raise ProblemDefinitionError(f"{what}: give an expression or a sequence of them") from exc
+        if not exprs:
+            raise ProblemDefinitionError(f"{what}: no expression")
+        spec = _Spec("terminal_constraint", state, (), exprs, what)
+        plain = _Plain(spec)
+        super().__init__(plain.value, plain.dx, name)
+        for k, v in (("_spec", spec), ("_plain", plain), ("_state", _symbols(state, "state")),
+                     ("_exprs", tuple(sp.sympify(e) for e in exprs))):
+            object.__setattr__(self, k, v)
+
+    def values(self, x, env=None) -> np.ndarray:
+        """The constraint values :math:`g(x)`, shape ``(m,)``."""
+        return self._plain.value(x, env)
+
+    def jacobian(self, x, env=None) -> np.ndarray:
+        r"""The exact Jacobian :math:`\partial g/\partial x`, shape ``(m, n)``."""
+        return self._plain.dx(x, env)
+
+    @property
+    def state(self) -> tuple:
+        """The state symbols, in order."""
+        return self._state
+
+    @property
+    def expressions(self) -> tuple:
+        """The components :math:`g_j` as given."""
+        return self._exprs
+
+    def __repr__(self) -> str:
+        return f"SymbolicTerminalConstraint({self.name!r}, {list(self._exprs)})"
+
+
+class SymbolicPathConstraint(PathConstraint):
+    r"""A vectorized :class:`~sqpbmpc.PathConstraint` from one SymPy expression per environment row.
+
+    See :func:`path_constraint`. At a grid node with state :math:`x` and its
+    interval's parameters :math:`\theta` the values are
+    :math:`c(x, \theta, R_r)` for every row :math:`R_r` of the rows
+    prepared from the environment (one value if the expression reads no
+    row; the value ``empty`` if there are no rows), computed for all nodes of
+    a plan at once by generated NumPy functions, as are the exact Jacobians.
+    The rows are prepared once per environment (the last one is kept).
+    """
+
+    _spec: _Spec
+    _plain: _Plain
+    _state: tuple
+    _params: tuple
+    _row: tuple
+    _expr: sp.Expr
+    _prepare: Callable | None
+    _max_rows: Callable | None
+    _empty: float | None
+    _last: list
+
+    def __init__(self, state, params, expr, row=(), rows=None, max_rows=None, empty: float | None = None,
+                 rho: float = 50.0, name: str = "path"):
+        what = f"path constraint {name!r}"
+        row = _symbols(row, f"{what}: row")
+        spec = _Spec("path", state, params, [expr], what, row=row)
+        if row and empty is None:
+            raise ProblemDefinitionError(f"{what}: give the value `empty` of a node when there are no rows")
+        if not row and rows is not None:
+            raise ProblemDefinitionError(f"{what}: rows are prepared for row symbols; the expression has none")
+        check_callable(rows, f"{what}: rows", ProblemDefinitionError, optional=True)
+        check_callable(max_rows, f"{what}: max_rows", ProblemDefinitionError, optional=True)
+        plain = _Plain(spec)
+        attrs = dict(_spec=spec, _plain=plain, _state=_symbols(state, "state"), _params=_symbols(params, "params"),
+                     _row=row, _expr=sp.sympify(expr), _prepare=rows, _max_rows=max_rows,
+                     _empty=None if empty is None else finite_float(empty, f"{what}: empty", ProblemDefinitionError),
+                     _last=[])
+        for k, v in attrs.items():
+            object.__setattr__(self, k, v)
+        super().__init__(self._c, self._cx, self._cp, rho=rho, name=name, vectorized=True)
+
+    def rows(self, env) -> np.ndarray:
+        """The rows the expression is evaluated at: ``rows(env)``, or ``env`` itself, as ``(S, d)`` floats.
+
+        ``(1, 0)`` for an expression that reads no row. Prepared once per
+        environment (by value: an array changed in place is prepared anew).
+
+        Raises
+        ------
+        InvalidArgumentError
+            If the rows are not an ``(S, d)`` array of numbers.
+        """
+        d = self._spec.width
+        if not d:
+            return np.zeros((1, 0))
+        key = None if env is None else (type(env), np.shape(env), np.asarray(env, dtype=float).tobytes())
+        last = self._last
+        if last and last[0] == key:
+            return last[1]
+        R = _rows(env if self._prepare is None else self._prepare(env), d)
+        last[:] = [key, R]
+        return R
+
+    def max_rows(self, env_rows: int) -> int:
+        """The most rows :meth:`rows` gives for an environment of at most ``env_rows`` rows.
+
+        ``env_rows`` itself without a ``rows`` function, 1 for an expression
+        that reads no row.
+
+        Raises
+        ------
+        InvalidArgumentError
+            For prepared rows without a ``max_rows`` function.
+        """
+        if not self._spec.width:
+            return 1
+        if self._prepare is None:
+            return int(env_rows)
+        if self._max_rows is None:
+            raise InvalidArgumentError(f"path constraint {self.name!r}: its rows are prepared from the "
+                                       "environment; give max_rows to bound how many")
+        return int(self._max_rows(int(env_rows)))
+
+    def _c(self, X, Th, env):
+        R = self.rows(env)
+        if not R.shape[0]:
+            return np.full((X.shape[0], 1), self._empty)
+        return self._plain.value(X, Th, R)
+
+    def _cx(self, X, Th, env):
+        R = self.rows(env)
+        if not R.shape[0]:
+            return np.zeros((X.shape[0], 1, X.shape[1]))
+        return self._plain.dx(X, Th, R)
+
+    def _cp(self, X, Th, env):
+        R = self.rows(env)
+        if not R.shape[0]:
+            return np.zeros((X.shape[0], 1, Th.shape[1]))
+        return self._plain.dp(X, Th, R)
+
+    @property
+    def state(self) -> tuple:
+        """The state symbols, in order."""
+        return self._state
+
+    @property
+    def params(self) -> tuple:
+        """The parameter symbols, in order."""
+        return self._params
+
+    @property
+    def row(self) -> tuple:
+        """The row symbols (empty: the expression reads no environment)."""
+        return self._row
+
+    @property
+    def expression(self) -> sp.Expr:
+        """The constraint :math:`c` as given."""
+        return self._expr
+
+    @property
+    def empty(self) -> float | None:
+        """The value at a node when there are no rows."""
+        return self._empty
+
+    def __repr__(self) -> str:
+        return f"SymbolicPathConstraint({self.name!r}, {self._expr}, rho={self.rho:g})"
+
+
 def behavior(state, params, dynamics, name: str | None = None) -> SymbolicBehavior:
     r"""A behavior :math:`\dot x = f(x, \theta)` from SymPy expressions.
 
@@ -1066,6 +1299,102 @@ def switch_cost(params, prev_params, expr) -> SymbolicSwitchCost:
     (the same number of them); e.g. ``switch_cost([v, w], [v0, w0], (v - v0)**2)``.
     """
     return SymbolicSwitchCost(params, prev_params, expr)
+
+
+def terminal_constraint(state, exprs, name: str = "terminal") -> SymbolicTerminalConstraint:
+    r"""A terminal constraint :math:`g(x(t_0 + \Delta)) \le 0` (componentwise) from SymPy expressions.
+
+    Parameters
+    ----------
+    state : sequence of SymPy symbols
+        The state, as for :func:`behavior`.
+    exprs : SymPy expression or sequence of them
+        The components :math:`g_1, \dots, g_m` in the state symbols (no
+        time, no environment).
+    name : str
+        Label.
+
+    Returns
+    -------
+    SymbolicTerminalConstraint
+        A :class:`~sqpbmpc.TerminalConstraint` with its exact Jacobian.
+
+    Raises
+    ------
+    ProblemDefinitionError
+        If an expression holds another symbol (the time included), an
+        unsupported function or an ``env_sum``, or there is none.
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> x, y, h = sp.symbols("x y h")
+    >>> g = terminal_constraint([x, y, h], [(x - 1) ** 2 + y**2 - 0.25], name="end near (1, 0)")
+    >>> g.values([1.0, 0.5, 0.0]), g.jacobian([2.0, 0.5, 0.0])
+    (array([0.]), array([[2., 1., 0.]]))
+    """
+    return SymbolicTerminalConstraint(state, exprs, name)
+
+
+def path_constraint(state, params, expr, row=(), rows=None, max_rows=None, empty: float | None = None,
+                    rho: float = 50.0, name: str = "path") -> SymbolicPathConstraint:
+    r"""A path constraint :math:`c(x(t_k), \theta_{i(k)}, R_r) \le 0` at every node and row, from SymPy.
+
+    The values at a grid node are :math:`c` at the node's state and its
+    interval's parameters for every row :math:`R_r` of an ``(S, d)`` array
+    of rows prepared from the environment :math:`O` (``rows(O)``; :math:`O`
+    itself by default); all are aggregated by the KS function
+    (:mod:`sqpbmpc.constraints`). Written once, the expression gives the
+    vectorized NumPy functions of the SQP and, translated node by node, the
+    CasADi constraint of the IPOPT baseline
+    (:mod:`sqpbmpc.experiments.casadi_baseline`).
+
+    Parameters
+    ----------
+    state, params : sequences of SymPy symbols
+        The state and the parameters of an interval's behavior.
+    expr : SymPy expression
+        :math:`c(x, \theta, o)`, in the state, parameter and row symbols.
+    row : sequence of d SymPy symbols, optional
+        Names for the columns of one row; none: one value per node.
+    rows : callable, optional
+        ``rows(env) -> (S, d) array``, the rows prepared from the
+        environment (the same function feeds both solvers).
+    max_rows : callable, optional
+        ``max_rows(m) -> int``, the most rows ``rows`` gives for an
+        environment of at most ``m`` rows (needed by fixed-size
+        transcriptions such as the CasADi baseline).
+    empty : float
+        The value at a node when there are no rows (required with ``row``).
+    rho : float
+        The KS sharpness :math:`\rho`.
+    name : str
+        Label.
+
+    Returns
+    -------
+    SymbolicPathConstraint
+        A vectorized :class:`~sqpbmpc.PathConstraint` with exact Jacobians.
+
+    Raises
+    ------
+    ProblemDefinitionError
+        If the expression holds another symbol (the time included) or an
+        unsupported function, ``empty`` is missing or not finite, or ``rows``
+        or ``max_rows`` is not callable.
+
+    Examples
+    --------
+    Stay at least 0.5 from every point of the environment:
+
+    >>> import numpy as np, sympy as sp
+    >>> x, y, h, v, w, ox, oy = sp.symbols("x y h v w o_x o_y")
+    >>> c = path_constraint([x, y, h], [v, w], 0.25 - (x - ox) ** 2 - (y - oy) ** 2, row=(ox, oy),
+    ...                     empty=-1.0, rho=100.0, name="keep away")
+    >>> c.values(np.zeros(3), np.ones(2), np.array([[1.0, 0.0], [0.0, 0.5]]))
+    array([-0.75,  0.  ])
+    """
+    return SymbolicPathConstraint(state, params, expr, row, rows, max_rows, empty, rho, name)
 
 
 # --------------------------------------------------------------------------- compiled model

@@ -16,10 +16,11 @@ from typing import Callable
 
 import numpy as np
 
-from ..constraints import LinearConstraint, TerminalConstraint, dwell_time, rate_limit
+from .. import symbolic
+from ..constraints import LinearConstraint, dwell_time, rate_limit
 from ..exceptions import InvalidArgumentError
 
-__all__ = ["Variant", "variants", "variant", "CLEARANCE_MARGIN", "BASELINE"]
+__all__ = ["Variant", "variants", "variant", "CLEARANCE_MARGIN", "GOAL_TOLERANCE", "BASELINE"]
 
 #: Hard clearance between the robot's centre and the sensed surface (m): the
 #: robot radius (0.2) plus 0.25 m.
@@ -54,22 +55,17 @@ class Variant:
     overrides: dict = field(default_factory=dict)
 
 
+#: Half-width of the orbit's goal region (m).
+GOAL_TOLERANCE = 0.05
+
+
 def _orbit_terminal(sc):
-    c = np.asarray(sc.params["center"], dtype=float)
-    r_d = float(sc.params["r_d"])
-    tol = 0.05
+    r"""The goal region :math:`(\varrho - r_d)^2 - 0.05^2 \le 0` at the end of the plan, in the orbit's symbols."""
+    from sqpbmpc.problems.orbit import STATE, orbit_expressions
 
-    def g(x, env):
-        return np.array([(np.hypot(*(x[:2] - c)) - r_d) ** 2 - tol**2])
-
-    def grad(x, env):
-        d = x[:2] - c
-        rho = max(np.hypot(*d), 1e-12)
-        out = np.zeros((1, x.shape[0]))
-        out[0, :2] = 2.0 * (rho - r_d) * d / rho
-        return out
-
-    return (TerminalConstraint(g, grad, name="end within 0.05 m of the orbit"),)
+    e = orbit_expressions(tuple(sc.params["center"]), float(sc.params["r_d"]))["offset"]
+    return (symbolic.terminal_constraint(STATE, [e**2 - GOAL_TOLERANCE**2],
+                                         name=f"end within {GOAL_TOLERANCE:g} m of the orbit"),)
 
 
 def _clearance(sc):
@@ -122,7 +118,8 @@ def variants(problem: str) -> list[Variant]:
                 Variant("rate limits", "|change| of w_orb and r between behaviors <= 0.5",
                         partial(_rates, ((2, 0.5), (3, 0.5)))),
                 Variant("tighter bounds", "g_s <= 1.5 (instead of 3)", _tight_orbit_bounds),
-                Variant("goal region", "terminal constraint: plan ends within 0.05 m of the orbit", _orbit_terminal)]
+                Variant("goal region", f"terminal constraint: plan ends within {GOAL_TOLERANCE:g} m of the orbit",
+                        _orbit_terminal)]
     if problem == "navigation":
         return [base, dwell,
                 Variant("rate limits", "|change of w| between arcs <= 1 rad/s", partial(_rates, ((1, 1.0),))),
