@@ -33,14 +33,14 @@ def test_path_constraint_values_and_jacobians_match_differences(rng):
                                  row=(OX, OY), empty=-1.0, rho=30.0, name="mixed")
     Xn = rng.uniform(-1.0, 1.0, (7, 3))
     Th = rng.uniform(-1.0, 1.0, (7, 2))
-    O = rng.uniform(-1.0, 1.0, (4, 2))
-    vals = c.fun(Xn, Th, O)
+    rows = rng.uniform(-1.0, 1.0, (4, 2))
+    vals = c.fun(Xn, Th, rows)
     x1, x2, h = (Xn[:, j, None] for j in range(3))
     v, w = Th[:, :1], Th[:, 1:]
-    ref = v**2 * np.cos(h) - (x1 - O[:, 0]) ** 2 - np.maximum(x2 - O[:, 1], 0.0) ** 3 + w
+    ref = v**2 * np.cos(h) - (x1 - rows[:, 0]) ** 2 - np.maximum(x2 - rows[:, 1], 0.0) ** 3 + w
     np.testing.assert_allclose(vals, ref, rtol=1e-14, atol=1e-14)
-    np.testing.assert_allclose(c.grad_x(Xn, Th, O), _fd_rows(lambda A: c.fun(A, Th, O), Xn), atol=1e-8)
-    np.testing.assert_allclose(c.grad_params(Xn, Th, O), _fd_rows(lambda A: c.fun(Xn, A, O), Th), atol=1e-8)
+    np.testing.assert_allclose(c.grad_x(Xn, Th, rows), _fd_rows(lambda A: c.fun(A, Th, rows), Xn), atol=1e-8)
+    np.testing.assert_allclose(c.grad_params(Xn, Th, rows), _fd_rows(lambda A: c.fun(Xn, A, rows), Th), atol=1e-8)
     assert c.fun(Xn, Th, np.zeros((0, 2))).tolist() == [[-1.0]] * 7  # no rows: the `empty` value
 
 
@@ -69,7 +69,7 @@ def test_clearance_constraint_is_the_distance_to_the_scan_segments(rng):
         np.testing.assert_allclose(c.fun(Xn, np.ones((6, 2)), scan), margin**2 - dist2, atol=1e-8)
         z = np.concatenate((rng.uniform([0.2, -1.0] * 3, [1.4, 1.0] * 3), np.sort(rng.uniform(0.2, 2.8, 2))))
         h, J = nonlinear_constraints(P.evaluate(x, 0.0, z, scan, gradient=True), jacobian=True)
-        fd = fd_jacobian(lambda w: nonlinear_constraints(P.evaluate(x, 0.0, w, scan))[0], z)
+        fd = fd_jacobian(lambda w, x=x, scan=scan: nonlinear_constraints(P.evaluate(x, 0.0, w, scan))[0], z)
         np.testing.assert_allclose(J, fd, rtol=1e-5, atol=1e-6)
     empty = c.node_values(Xn, [np.ones(2)] * 3, np.zeros(6, dtype=np.int64), np.zeros((0, 2)))
     assert empty.tolist() == [[-margin**2]] * 6
