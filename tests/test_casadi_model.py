@@ -68,3 +68,79 @@ def test_reference_problems_have_no_model_of_their_own_for_casadi():
     assert casadi_model(navigation_problem("gap", 1)).n_env == 3 * 16
     assert casadi_model(navigation_problem("gap", 1, n_rays=8)).n_env == 3 * 8
     assert casadi_model(orbit_problem(1)).n_env == 0
+
+
+# ----------------------------------------------------------------------------- constraints
+def _variant(problem, env, name, **overrides):
+    from sqpbmpc.experiments.cases import Case, build_scenario
+
+    return build_scenario(Case(problem, env, 1, variant=name, overrides=overrides))
+
+
+def test_transcribed_constraints_are_the_problems():
+    """The KS clearance (with scans of every size, the empty one too) and the goal region, as the SQP has them."""
+    from sqpbmpc.adjoint import nonlinear_constraints
+
+    rng = np.random.default_rng(5)
+    for sc in (_variant("navigation", "zigzag", "clearance only", n_rays=8), _variant("orbit", None, "goal region")):
+        P = sc.problem
+        solver = CasadiStepSolver(sc, 0.1)
+        for k in range(6):
+            x = (np.array([rng.uniform(0.5, 8.0), rng.uniform(-1.5, 3.0), rng.uniform(-np.pi, np.pi)])
+                 if sc.name == "navigation" else rng.uniform(-4.0, 4.0, 3))
+            env = sc.sense(x) if k else (np.zeros((0, 2)) if sc.name == "navigation" else None)
+            # plans about the initial one: with the orbit's largest gains RK4 is unstable and the end state chaotic
+            theta = np.clip(np.concatenate(sc.theta0) + rng.uniform(-0.4, 0.4, P.layout.n_theta), P.params_lower,
+                            P.params_upper)
+            z = np.concatenate((theta, [rng.uniform(0.1, P.horizon)]))
+            h, _ = nonlinear_constraints(P.evaluate(x, 0.7, z, env))
+            np.testing.assert_allclose(solver.constraint_values(x, z, env, 0.7), h, rtol=1e-12, atol=1e-13)
+
+
+@pytest.mark.parametrize("name", ["clearance only", "goal region", "rate limits", "dwell time"])
+def test_ipopt_solves_a_constrained_step_within_the_constraints(name):
+    """From a start that violates the constraint, IPOPT's point meets it; its values are ours at that point."""
+    from sqpbmpc.adjoint import nonlinear_constraints
+
+    problem, env = ("navigation", "forest") if name == "clearance only" else ("orbit", None)
+    sc = _variant(problem, env, name, **({"n_rays": 12} if problem == "navigation" else {}))
+    P = sc.problem
+    solver = CasadiStepSolver(sc, 0.1)
+    if problem == "navigation":  # straight into the first tree
+        x, z0 = np.array([1.2, 0.3, 0.0]), np.array([1.0, 0.0, 1.0, 0.0, 1.5])
+    else:  # the dwell time's start has too short a first interval, the rate limits' too large a change of r
+        theta = np.concatenate(sc.theta0) + (np.array([0.0] * 7 + [1.0]) if name == "rate limits" else 0.0)
+        x, z0 = sc.x0, np.concatenate((theta, [0.2 if name == "dwell time" else 2.0]))
+    scan = sc.sense(x)
+    sol = solver.solve(x, z0, scan)
+    assert sol.success, sol.return_status
+    fs = P.feasible_set(0.1)
+    assert fs.contains(z0) != (name == "dwell time")
+    assert (P.constraints.row_violation(z0) > 0.1) == (name == "rate limits")
+    zp = fs.project(sol.z)
+    assert np.max(np.abs(zp - sol.z)) <= 1e-7  # IPOPT's bounds are relaxed by 1e-8 only
+    assert P.constraints.row_violation(sol.z) <= 1e-9
+    if P.constraints.nonlinear:
+        assert nonlinear_constraints(P.evaluate(x, 0.0, z0, scan))[0].max() > 1e-2
+        h, _ = nonlinear_constraints(P.evaluate(x, 0.0, sol.z, scan))
+        assert h.max() <= solver.ipopt_options["constr_viol_tol"] == 1e-6
+        np.testing.assert_allclose(solver.constraint_values(x, sol.z, scan), h, rtol=1e-12, atol=1e-13)
+
+
+def test_constraints_that_cannot_be_transcribed_are_errors():
+    import sqpbmpc
+
+    sc = _variant("orbit", None, "baseline")
+    plain = sqpbmpc.TerminalConstraint(lambda x, env: np.array([x[0]]), name="plain")
+    with pytest.raises(InvalidArgumentError, match="nonlinear constraints of sqpbmpc.symbolic"):
+        casadi_model(Scenario("o", sc.problem.with_constraints(plain), sc.x0, sc.theta0, 0.1, 1.0, sc.sense))
+    prepared = symbolic.path_constraint([X, Y, H], [V, W], X - OX, row=(OX,), rows=lambda env: env, empty=0.0)
+    nav = navigation_problem("gap", 1)
+    with pytest.raises(InvalidArgumentError, match="give max_rows"):
+        casadi_model(Scenario("n", nav.problem.with_constraints(prepared), nav.x0, nav.theta0, 0.1, 1.0, nav.sense,
+                              params={"n_rays": 4}))
+    sc = _variant("navigation", "forest", "clearance only", n_rays=8)
+    model = casadi_model(sc, max_env_rows=2)
+    assert model.encode_env(np.array([[0.0, 0.0], [0.5, 0.0], [3.0, 0.0]])).size == 5 * 4 + 1  # 4 segments fit
+    with pytest.raises(InvalidArgumentError, match="gives 6 rows; the NLP holds 4"):
+        model.encode_env(np.array([[0.0, 0.0], [0.5, 0.0], [0.5, 0.5]]))

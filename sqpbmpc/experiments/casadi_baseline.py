@@ -11,9 +11,23 @@ SQP's:
 
     \min_{z = (\theta, s)} J(z) \quad\text{s.t.}\quad
     \theta_{lb} \le \theta \le \theta_{ub},\quad
-    s_{\min} \le s_i \le \Delta,\quad s_i - s_{i+1} \le 0,
+    \delta_0 \le s_i \le \Delta - \delta_N,\quad s_i - s_{i+1} \le -\delta_i,\quad
+    \theta_{i,k} = \theta_{j,k}\ \text{(shared)},\quad r_l \le A z \le r_u,\quad
+    h(z) \le 0,
 
-with :math:`J` integrated as :mod:`sqpbmpc.simulate` does: interval
+with the problem's own constraints (:mod:`sqpbmpc.constraints`, through
+:meth:`~sqpbmpc.SwitchedProblem.feasible_set` and its
+:class:`~sqpbmpc.constraints.ConstraintSet`): the bounds with pinned
+parameters, the minimum interval lengths :math:`\delta_i` (the
+first-interval minimum :math:`s_{\min}` and the dwell times), the shared
+parameters, the general rows (rate limits, user rows), and the nonlinear
+constraints :math:`h`, each terminal constraint's components and each path
+constraint's KS aggregate over the grid nodes, translated from their SymPy
+expressions as the model is (:func:`casadi_model`); IPOPT's
+``constr_viol_tol`` is then the SQP's ``constraint_tol``. Without further
+constraints only the bounds :math:`s_{\min} \le s_i \le \Delta` and the order
+remain. The cost :math:`J` is
+integrated as :mod:`sqpbmpc.simulate` does: interval
 :math:`i` of duration :math:`h_i = s_{i+1} - s_i` (``s_0 = 0``,
 ``s_{N+1} = Delta``) in ``K`` steps of size :math:`h_i / K` of the library's
 own RK4 step (:func:`sqpbmpc.simulate.rk4_step`, pure arithmetic, so it runs
@@ -26,9 +40,12 @@ other methods get (:meth:`~sqpbmpc.MPCController.shifted_plan`), primal only.
 The NLP is built once per problem, first interval and options
 (:class:`CasadiStepSolver`) and reused at every step with the state, the
 start time and the environment as parameters; the navigation scan enters as
-``n_rays`` points with a 0/1 mask, so that the NLP keeps its size whatever
-the number of hits.
-Building takes a second or so.
+``n_rays`` points with a 0/1 mask, and the rows a path constraint prepares
+from it (the scan's segments, for the hard clearance) as the most slots it
+can need, with their own mask, so that the NLP keeps its size whatever the
+number of hits.
+Building takes one to a few seconds (most with a hard clearance beside the
+obstacle cost).
 
 :class:`CasadiIpopt` is the optimizer of an :class:`~sqpbmpc.MPCController`
 (``MPCController(problem, dt, optimizer=CasadiIpopt(scenario))``), for closed
@@ -152,55 +169,96 @@ class _SympyToCasadi:
 
 @dataclass(frozen=True)
 class CasadiModel:
-    """A symbolic problem's behaviors and costs as CasADi expressions, generated from its SymPy expressions.
+    """A symbolic problem's behaviors, costs and nonlinear constraints as CasADi expressions.
+
+    Generated from the SymPy expressions of its :mod:`sqpbmpc.symbolic` parts.
 
     Attributes
     ----------
     n_state : int
         State dimension.
     n_env : int
-        Length of the parameter vector that carries the environment data.
+        Length of the parameter vector that carries the environment data
+        (the costs' rows and each path constraint's rows).
     rhs : callable
         ``rhs(i, x, theta, envp, t) -> (f, L)``: the dynamics and running cost
         of interval ``i`` (CasADi SX).
     terminal : callable
         ``terminal(x, envp, t) -> Psi``.
+    constraints : callable
+        ``constraints(nodes, envp) -> list of SX``: the values of the
+        problem's nonlinear constraints, in the order of
+        :func:`sqpbmpc.adjoint.nonlinear_constraints` (each terminal
+        constraint's components, each path constraint's KS aggregate), from
+        ``nodes``, the ``(x, theta)`` of every grid node after :math:`t_0`
+        (the last is the end of the horizon).
     encode_env : callable
         ``encode_env(env) -> ndarray (n_env,)``: the numeric parameter for the environment data
-        the problem's own costs receive.
+        the problem's own costs and constraints receive.
     """
 
     n_state: int
     n_env: int
     rhs: Callable
     terminal: Callable
+    constraints: Callable
     encode_env: Callable[[Any], np.ndarray]
+
+
+#: The value standing in for an inactive term of a KS aggregate: its weight is exactly zero.
+_INACTIVE = -1e30
+
+
+def _ks(ca, terms, rho: float):
+    r"""The KS aggregate :math:`c_{\max} + \frac1\rho \log \sum e^{\rho (c - c_{\max})}` of the active terms.
+
+    ``terms`` are ``(c, active)`` pairs (``active`` a 0/1 expression); an
+    inactive term becomes :data:`_INACTIVE` and adds exactly zero, so the
+    aggregate is that of :func:`sqpbmpc.adjoint.nonlinear_constraints` over
+    the active terms.
+    """
+    v = ca.vertcat(*(ca.if_else(a > 0.5, c, _INACTIVE) for c, a in terms))
+    vmax = ca.mmax(v)
+    return vmax + ca.log(ca.sum1(ca.exp(rho * (v - vmax)))) / rho
 
 
 def casadi_model(scenario, max_env_rows: int | None = None) -> CasadiModel:
     r"""The CasADi form of a scenario whose problem is made of :mod:`sqpbmpc.symbolic` parts.
 
-    Each behavior's dynamics, each running cost and the terminal cost are
-    translated from the very SymPy expressions the library's kernels are
-    generated from (so each model exists exactly once), with the absolute
-    time :data:`sqpbmpc.symbolic.t` as the stage time. Terms summed over the
+    Each behavior's dynamics, each running cost, the terminal cost and each
+    nonlinear constraint are translated from the very SymPy expressions the
+    library's kernels and functions are generated from (so each model and
+    each constraint exists exactly once), with the absolute time
+    :data:`sqpbmpc.symbolic.t` as the stage time. Terms summed over the
     environment's rows (:func:`sqpbmpc.symbolic.env_sum`) become a sum over
     ``max_env_rows`` rows with a 0/1 mask, so that the NLP keeps its size
     whatever the number of rows (the navigation scan's hits).
 
+    A :class:`~sqpbmpc.symbolic.SymbolicTerminalConstraint` gives its
+    components at the end of the horizon. A
+    :class:`~sqpbmpc.symbolic.SymbolicPathConstraint` gives the KS aggregate
+    (:mod:`sqpbmpc.constraints`) of :math:`c(x_k, \theta_{i(k)}, R_r)` over the
+    grid nodes :math:`k` after :math:`t_0` and the rows :math:`R_r` that its
+    own ``rows`` function prepares from the environment
+    (:meth:`~sqpbmpc.symbolic.SymbolicPathConstraint.rows`, e.g. the scan's
+    segments), held in :meth:`~sqpbmpc.symbolic.SymbolicPathConstraint.max_rows`
+    slots with a 0/1 mask, plus one term per node, the constraint's ``empty``
+    value, active only when there are no rows: the same aggregate as the
+    SQP's, term for term.
+
     Parameters
     ----------
     scenario : sqpbmpc.problems.Scenario
-        The scenario (its problem's parts must be symbolic).
+        The scenario (its problem's parts and nonlinear constraints must be symbolic).
     max_env_rows : int, optional
         The most rows the environment may have; default the scenario's
-        ``n_rays`` setting when the costs read the environment.
+        ``n_rays`` setting when the costs or a path constraint read the environment.
 
     Raises
     ------
     InvalidArgumentError
-        For a problem with a part that is not symbolic, or environment rows
-        without a known maximum.
+        For a problem with a part or a nonlinear constraint that is not
+        symbolic, or environment rows without a known maximum.
     """
     from .. import symbolic
 
@@ -212,13 +270,26 @@ def casadi_model(scenario, max_env_rows: int | None = None) -> CasadiModel:
     if plain:
         raise InvalidArgumentError(f"the CasADi baseline needs a problem of sqpbmpc.symbolic parts; "
                                    f"{P.name!r} has parts of type {', '.join(plain)}")
+    nonlinear = P.constraints.nonlinear
+    plain = [repr(c.name) for c in nonlinear
+             if not isinstance(c, (symbolic.SymbolicTerminalConstraint, symbolic.SymbolicPathConstraint))]
+    if plain:
+        raise InvalidArgumentError("the CasADi baseline needs nonlinear constraints of sqpbmpc.symbolic "
+                                   f"(terminal_constraint, path_constraint); {', '.join(plain)} not")
+    paths = [c for c in nonlinear if isinstance(c, symbolic.SymbolicPathConstraint)]
     width = max([c.env_width for c in P.running_costs] + [P.terminal_cost.env_width])
-    if width and max_env_rows is None:
+    if (width or any(c.row for c in paths)) and max_env_rows is None:
         max_env_rows = scenario.params.get("n_rays")
         if max_env_rows is None:
-            raise InvalidArgumentError("the costs read environment rows: give max_env_rows")
+            raise InvalidArgumentError("the costs or constraints read environment rows: give max_env_rows")
     m = int(max_env_rows or 0) if width else 0
     n = P.behaviors[0].n_state
+    # The parameter vector: the costs' rows and mask, then per path constraint its rows, mask and empty flag.
+    slots, size = [], (width + 1) * m
+    for c in paths:
+        cap, d = (c.max_rows(int(max_env_rows or 0)), len(c.row)) if c.row else (0, 0)
+        slots.append((size, cap, d))
+        size += (d + 1) * cap + 1
 
     def translator(state_syms, x, param_syms, th, envp, t):
         rows = [[envp[width * k + j] for j in range(width)] for k in range(m)]
@@ -237,18 +308,55 @@ def casadi_model(scenario, max_env_rows: int | None = None) -> CasadiModel:
         T = P.terminal_cost
         return translator(T.state, x, (), (), envp, t)(T.expression)
 
-    def encode(env):
-        if not width:
-            return np.zeros(0)
-        rows = np.zeros((0, width)) if env is None else np.asarray(env, dtype=float).reshape(-1, width)
-        if rows.shape[0] > m:
-            raise InvalidArgumentError(f"the environment has {rows.shape[0]} rows; the NLP holds {m}")
-        out = np.zeros((width + 1) * m)
-        out[: width * rows.shape[0]] = rows.ravel()
-        out[width * m: width * m + rows.shape[0]] = 1.0
+    def node_function(c):
+        """``c(x, theta, o)`` of a path constraint as a CasADi function (translated once, called per node and row)."""
+        xs, ps, os = ca.SX.sym("x", n), ca.SX.sym("th", len(c.params)), ca.SX.sym("o", len(c.row))
+        values = {**dict(zip(c.state, (xs[j] for j in range(n)))),
+                  **dict(zip(c.params, (ps[j] for j in range(len(c.params))))),
+                  **dict(zip(c.row, (os[j] for j in range(len(c.row)))))}
+        return ca.Function("c", [xs, ps, os], [_SympyToCasadi(ca, values)(c.expression)])
+
+    functions = [node_function(c) for c in paths]
+
+    def constraints(nodes, envp):
+        out, k = [], 0
+        for c in nonlinear:
+            if isinstance(c, symbolic.SymbolicTerminalConstraint):
+                tr = translator(c.state, nodes[-1][0], (), (), envp, 0.0)
+                out += [tr(e) for e in c.expressions]
+                continue
+            (first, cap, d), f = slots[k], functions[k]
+            k += 1
+            if not c.row:
+                terms = [(f(x, th, ca.SX(0, 1)), 1.0) for x, th in nodes]
+            else:
+                R = [envp[first + d * r:first + d * (r + 1)] for r in range(cap)]
+                terms = [(f(x, th, R[r]), envp[first + d * cap + r]) for x, th in nodes for r in range(cap)]
+                terms += [(c.empty, envp[first + (d + 1) * cap])] * len(nodes)
+            out.append(_ks(ca, terms, c.rho))
         return out
 
-    return CasadiModel(n, (width + 1) * m, rhs, terminal, encode)
+    def encode(env):
+        out = np.zeros(size)
+        if width:
+            rows = np.zeros((0, width)) if env is None else np.asarray(env, dtype=float).reshape(-1, width)
+            if rows.shape[0] > m:
+                raise InvalidArgumentError(f"the environment has {rows.shape[0]} rows; the NLP holds {m}")
+            out[: width * rows.shape[0]] = rows.ravel()
+            out[width * m: width * m + rows.shape[0]] = 1.0
+        for c, (first, cap, d) in zip(paths, slots):
+            if not c.row:
+                continue
+            R = c.rows(env)
+            if R.shape[0] > cap:
+                raise InvalidArgumentError(f"path constraint {c.name!r}: the environment gives {R.shape[0]} "
+                                           f"rows; the NLP holds {cap}")
+            out[first: first + d * R.shape[0]] = R.ravel()
+            out[first + d * cap: first + d * cap + R.shape[0]] = 1.0
+            out[first + (d + 1) * cap] = float(R.shape[0] == 0)
+        return out
+
+    return CasadiModel(n, size, rhs, terminal, constraints, encode)
 
 
 @dataclass(frozen=True)
@@ -317,43 +425,73 @@ class CasadiStepSolver:
         x0 = ca.SX.sym("x0", self.model.n_state)
         t0 = ca.SX.sym("t0")
         envp = ca.SX.sym("env", self.model.n_env)
-        J = self._cost_expr(ca, z, x0, t0, envp)
-        g = z[nt:n - 1] - z[nt + 1:n] if N > 1 else ca.SX(0, 1)
+        J, nodes = self._rollout(ca, z, x0, t0, envp)
+        fs = P.feasible_set(self.min_first_interval)
+        cs = P.constraints
+        rows, lo, hi = [], [], []
+        for i in range(1, N):  # order and dwell times: s_i - s_{i+1} <= -delta_i
+            rows.append(z[nt + i - 1] - z[nt + i])
+            lo.append(-np.inf)
+            hi.append(-fs.gaps[i])
+        for grp in fs.groups:  # shared parameters
+            for j in grp[1:]:
+                rows.append(z[int(grp[0])] - z[int(j)])
+                lo.append(0.0)
+                hi.append(0.0)
+        for a, rl, ru in zip(cs.A, cs.row_lower, cs.row_upper):  # the general rows
+            rows.append(ca.dot(ca.DM(a), z))
+            lo.append(rl)
+            hi.append(ru)
+        self.n_linear = len(rows)
+        h = self.model.constraints(nodes, envp) if cs.nonlinear else []
+        g = ca.vertcat(*rows, *h) if rows or h else ca.SX(0, 1)
         par = ca.vertcat(x0, t0, envp)
         self._cost = ca.Function("J", [z, par], [J])
+        self._nonlinear = ca.Function("h", [z, par], [ca.vertcat(*h) if h else ca.SX(0, 1)])
         ipopt = {"print_level": 0, "sb": "yes", "tol": float(options.tol), "max_iter": int(options.max_iter)}
         if math.isfinite(options.max_time):
             ipopt["max_wall_time"] = float(options.max_time)
+        if cs.nonlinear:
+            ipopt["constr_viol_tol"] = float(options.constraint_tol)
         ipopt.update(dict(ipopt_options or {}))
         self.ipopt_options = dict(ipopt)
         tic = time.perf_counter()
         self._nlp = ca.nlpsol("step", "ipopt", {"x": z, "p": par, "f": J, "g": g},
                               {"ipopt": ipopt, "print_time": False, "error_on_fail": False})
         self.build_time = time.perf_counter() - tic
-        self.lbx = np.concatenate((P.params_lower, np.full(N, self.min_first_interval)))
-        self.ubx = np.concatenate((P.params_upper, np.full(N, H)))
-        self.n_g = max(N - 1, 0)
+        self.lbx = np.concatenate((fs.lb, np.full(N, fs.s_lo)))
+        self.ubx = np.concatenate((fs.ub, np.full(N, H - (fs.gaps[-1] if N else 0.0))))
+        self.lbg = np.concatenate((lo, np.full(len(h), -np.inf)))
+        self.ubg = np.concatenate((hi, np.zeros(len(h))))
 
-    def _cost_expr(self, ca, z, x0, t0, envp):
-        """The discrete cost of :mod:`sqpbmpc.simulate`, unrolled: the library's RK4 step on ``(x, q)``."""
+    def _rollout(self, ca, z, x0, t0, envp):
+        """The discrete cost of :mod:`sqpbmpc.simulate`, unrolled (the library's RK4 step on ``(x, q)``), and the nodes.
+
+        The nodes are the ``(x, theta)`` of every grid node after :math:`t_0`:
+        node :math:`iK + k` starts step :math:`k` of interval :math:`i`, whose
+        parameters it takes (the last node, the end of the horizon, those of
+        the last interval), as in :class:`~sqpbmpc.simulate.Trajectory`.
+        """
         P = self.problem
         lay = P.layout
         off = lay.offsets
         nt, N, H, K = lay.n_theta, P.n_switches, P.horizon, P.steps_per_interval
         n = self.model.n_state
         edges = [0] + [z[nt + i] for i in range(N)] + [H]
+        thetas = [z[int(off[i]):int(off[i + 1])] for i in range(N + 1)]
         y = ca.vertcat(x0, 0)
+        nodes = []
         for i in range(N + 1):
-            th = z[int(off[i]):int(off[i + 1])]
             h = (edges[i + 1] - edges[i]) / K
 
-            def f(t, y, i=i, th=th):
-                dx, L = self.model.rhs(i, y[:n], th, envp, t)
+            def f(t, y, i=i):
+                dx, L = self.model.rhs(i, y[:n], thetas[i], envp, t)
                 return ca.vertcat(dx, L)
 
             for k in range(K):
                 y = rk4_step(f, y, h, t0 + edges[i] + k * h)
-        return y[n] + self.model.terminal(y[:n], envp, t0 + H)
+                nodes.append((y[:n], thetas[min(i + (k + 1) // K, N)]))
+        return y[n] + self.model.terminal(y[:n], envp, t0 + H), nodes
 
     def _par(self, x0, t0, env) -> np.ndarray:
         return np.concatenate((np.asarray(x0, dtype=float), [float(t0)], self.model.encode_env(env)))
@@ -362,11 +500,16 @@ class CasadiStepSolver:
         """The transcribed cost at ``z = (theta, tau - t0)`` (to check it against the problem's)."""
         return float(self._cost(np.asarray(z, dtype=float), self._par(x0, t0, env)))
 
+    def constraint_values(self, x0, z, env: Any = None, t0: float = 0.0) -> np.ndarray:
+        """The transcribed nonlinear constraints at ``z`` (those of :func:`sqpbmpc.adjoint.nonlinear_constraints`)."""
+        return np.asarray(self._nonlinear(np.asarray(z, dtype=float), self._par(x0, t0, env)),
+                          dtype=float).reshape(-1)
+
     def solve(self, x0, z0, env: Any = None, t0: float = 0.0) -> CasadiSolution:
         """Solve one step from the initial point ``z0 = (theta, tau - t0)`` of the horizon starting at ``t0``."""
         tic = time.perf_counter()
         sol = self._nlp(x0=np.asarray(z0, dtype=float), p=self._par(x0, t0, env), lbx=self.lbx, ubx=self.ubx,
-                        lbg=-np.inf * np.ones(self.n_g), ubg=np.zeros(self.n_g))
+                        lbg=self.lbg, ubg=self.ubg)
         elapsed = time.perf_counter() - tic
         st = self._nlp.stats()
         status = str(st.get("return_status", "unknown"))
@@ -416,9 +559,6 @@ class CasadiIpopt(OuterMethod):
 
     def __init__(self, scenario, options: SQPOptions | None = None,
                  ipopt_options: Mapping[str, Any] | None = None):
-        if scenario.problem.constraint_list:
-            raise InvalidArgumentError("the CasADi transcription holds the bounds and the order of the switch "
-                                       "times only, not the problem's further constraints")
         self.scenario = scenario
         self.options = options
         self.ipopt_options = dict(ipopt_options or {})
