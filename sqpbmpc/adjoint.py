@@ -345,14 +345,14 @@ def nonlinear_constraints(evaluation, jacobian: bool = False) -> tuple[np.ndarra
         if jacobian:
             w /= total
             Jx, Jp = c.node_jacobians(X, sweep.thetas, iv, env)
+            # Node k's source sum_j w_kj dc_kj/dx: one (1, m) @ (m, n) product per node, as stacked matmul
+            # (the same product whatever the number of nodes); the direct theta terms summed node by node.
             src = np.zeros((traj.x.shape[0], n))
+            src[1:] = np.matmul(w[:, None, :], Jx)[:, 0, :]
             gth_direct = np.zeros(lay.n_theta)
-            for k in range(X.shape[0]):  # node by node: sums in a fixed order, whatever the batch
-                src[k + 1] = w[k] @ Jx[k]
             for i, Jpi in enumerate(Jp):
                 if lay.n_params[i]:
-                    for wk, J in zip(w[iv == i], Jpi):
-                        gth_direct[off[i]:off[i + 1]] += wk @ J
+                    gth_direct[off[i]:off[i + 1]] = np.matmul(w[iv == i][:, None, :], Jpi)[:, 0, :].sum(axis=0)
             _, gth, gdur = backward(sweep, np.zeros(n), 0.0, src)
             rows.append(np.concatenate((gth + gth_direct, gdur[:-1] - gdur[1:])))
     h = np.array(vals, dtype=float)
