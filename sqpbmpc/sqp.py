@@ -52,13 +52,9 @@ on a sufficient decrease of the violation alone (``"restoration"`` in
 ``fallbacks``); otherwise the step is rejected and :math:`\Delta` shrinks to
 :math:`\|d\|/4`. An accepted step with
 :math:`\rho > 3/4` on the boundary doubles :math:`\Delta` (up to
-``max_trust_radius``); one with :math:`\rho < 1/4` halves it. After each QP
-:math:`\mu \leftarrow \max(\bar\mu, (\mu + \bar\mu)/2)` with
-:math:`\bar\mu = 1.5 \|\lambda\|_\infty` (the QP's multipliers; Powell's
-update: exact, since :math:`\mu > \|\lambda\|_\infty`, and it decays towards
-:math:`\bar\mu`, where a large weight would make the merit follow the
-violation alone); :math:`\mu` grows tenfold while the linearized constraints
-cannot be met inside the region.
+``max_trust_radius``); one with :math:`\rho < 1/4` halves it. :math:`\mu`
+stays above :math:`1.5 \|\lambda\|_\infty` (the QP's multipliers) and grows
+tenfold while the linearized constraints cannot be met inside the region.
 :math:`B` is the damped BFGS matrix of the Lagrangian
 :math:`J + \lambda^T h` (or its exact Hessian). The solve stops converged at a
 KKT point of the constrained problem: the QP step, strictly inside the trust
@@ -731,8 +727,7 @@ class _SQPSolver:
             viol = float(np.max(h, initial=0.0))
             if mult is not None and mult.size:
                 lam = mult
-                floor = 1.5 * float(np.max(lam))  # Powell: exact above ||lam||, decaying towards 1.5 ||lam||
-                self.mu = min(max(floor, 0.5 * (self.mu + floor)), options.max_penalty)
+                self.mu = min(max(self.mu, 1.5 * float(np.max(lam))), options.max_penalty)
             dn = float(np.max(np.abs(d) / scale, initial=0.0))
             inside = dn < 0.99 * delta
             self.stationarity = dn
