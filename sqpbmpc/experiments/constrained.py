@@ -11,8 +11,12 @@ violation (left by the SQP, and of the applied plans), the steps that applied
 a fallback in place of a plan violating the nonlinear constraints (the
 scenario's safe plan, the previous plan, or a flagged violating plan when
 neither meets them: :attr:`MPCStep.safe <sqpbmpc.MPCStep.safe>`), SQP
-iterations and time per step. The figures need every run's trajectory, so the
-experiment does not resume: it runs every case.
+iterations and time per step. CasADi + IPOPT
+(:mod:`sqpbmpc.experiments.casadi_baseline`, with the same constraints)
+runs beside the SQP, with the same controller, fallbacks and measures, on
+the variants with nonlinear constraints (quick) or on every variant (full),
+and the report puts the two side by side. The figures need every run's
+trajectory, so the experiment does not resume: it runs every case.
 """
 
 from __future__ import annotations
@@ -38,27 +42,33 @@ from .variants import (
 __all__ = ["constrained_cases", "run_constrained", "COLUMNS"]
 
 #: The columns of ``results.csv`` that the report shows.
-COLUMNS = ("problem", "env", "switches", "variant", "closed_loop_cost", "cost_vs_baseline", "task_success",
+COLUMNS = ("problem", "env", "switches", "variant", "method", "closed_loop_cost", "cost_vs_baseline", "task_success",
            "collision", "min_clearance_m", "min_sensed_distance_m", "max_optimizer_violation",
            "max_nonlinear_violation", "safe_plan_steps", "previous_plan_steps", "violating_steps",
            "max_plan_violation", "iterations_median", "iterations_total", "converged_fraction",
            "step_time_median_s", "step_time_p90_s", "steps")
 
 
-def constrained_cases(quick: bool = False, qp_solver: str = DEFAULT_QP_SOLVER) -> list[Case]:
+def constrained_cases(quick: bool = False, qp_solver: str = DEFAULT_QP_SOLVER,
+                      casadi: bool = False) -> list[Case]:
     """Every variant on every closed loop: N = 2 (quick, with a 10 s orbit loop) or N = 1, 2, 3.
 
     The controllers plan on the raw sensor scan (``sensor_filter=False``): the
     hard clearance is built from the scan's points as the sensor gives them.
+    With ``casadi``, CasADi + IPOPT (``method="casadi-ipopt"``) runs the same
+    closed loops too: the variants with nonlinear constraints when ``quick``
+    (:attr:`Variant.nonlinear`), every variant otherwise.
     """
     Ns = (2,) if quick else (1, 2, 3)
     loops = [("orbit", None, n) for n in Ns] + [("navigation", env, n) for env in ENV_NAMES for n in Ns]
+    methods = ("sqp", "casadi-ipopt") if casadi else ("sqp",)
     return [Case(prob, env, n, qp_solver, duration=10.0 if (quick and prob == "orbit") else None, variant=v.name,
-                 sensor_filter=False) for prob, env, n in loops for v in variants(prob)]
+                 sensor_filter=False, method=m) for m in methods for prob, env, n in loops for v in variants(prob)
+            if m == "sqp" or v.nonlinear or not quick]
 
 
 def run_constrained(out="constrained", quick: bool = False, qp_solver: str = DEFAULT_QP_SOLVER,
-                    force: bool = False, echo=print, jobs: int = 1) -> list[dict]:
+                    force: bool = False, echo=print, jobs: int = 1, casadi: bool | None = None) -> list[dict]:
     """Run every variant on every case and write ``report.md``, ``results.csv``, ``results.json`` and figures.
 
     Parameters
@@ -75,20 +85,26 @@ def run_constrained(out="constrained", quick: bool = False, qp_solver: str = DEF
         Where progress lines go.
     jobs : int
         Closed loops run in parallel processes.
+    casadi : bool or None
+        Run CasADi + IPOPT beside the SQP; ``None``: when casadi is installed
+        (the report says when it is not).
 
     Returns
     -------
     list of dict
-        One row per (case, variant), with every column of ``results.csv``.
+        One row per (case, variant, method), with every column of ``results.csv``.
     """
+    from .casadi_baseline import casadi_available
+
+    casadi = casadi_available() if casadi is None else bool(casadi)
     outdir = prepare_output_dir(out, force=force, marker="report.md")
-    cases = constrained_cases(quick, qp_solver)
+    cases = constrained_cases(quick, qp_solver, casadi)
     sweep = run_cases(cases, outdir / "results.csv", force=True, jobs=jobs, keep_logs=True, echo=echo)
     rows = [r.as_dict() for r in sweep.rows]
     atomic_write_json(outdir / "results.json", dict(version=__version__, quick=quick, qp_solver=qp_solver,
-                                                    wall_time_s=sweep.wall_time_s, rows=rows))
+                                                    casadi=casadi, wall_time_s=sweep.wall_time_s, rows=rows))
     figs = _figures(outdir, [r for r in sweep.results if r.ok])
-    _report(sweep.rows, figs, quick, qp_solver, sweep.wall_time_s).write(outdir / "report.md")
+    _report(sweep.rows, figs, quick, qp_solver, sweep.wall_time_s, casadi).write(outdir / "report.md")
     return rows
 
 
@@ -108,23 +124,30 @@ def _figures(outdir: Path, results) -> list[str]:
             ang = np.linspace(0, 2 * np.pi, 200)
             ax.plot(2 * np.cos(ang), 2 * np.sin(ang), "k--", lw=1)
             ax.set_aspect("equal")
+        colors: dict = {}
         for r in results:
             if (r.case.problem, r.case.env, r.case.switches) == (p, e, n):
-                ax.plot(r.log.x[:, 0], r.log.x[:, 1], lw=1.5, label=r.case.variant)
+                sqp = r.case.method == "sqp"
+                line, = ax.plot(r.log.x[:, 0], r.log.x[:, 1], lw=1.5 if sqp else 1.0, ls="-" if sqp else "--",
+                                color=colors.get(r.case.variant),
+                                label=r.case.variant + ("" if sqp else " (IPOPT)"))
+                colors.setdefault(r.case.variant, line.get_color())
         ax.legend(fontsize=7)
-        ax.set_title(f"{p} {e or ''} N = {n}: trajectories per variant", fontsize=10)
+        ax.set_title(f"{p} {e or ''} N = {n}: trajectories per variant (dashed: IPOPT)", fontsize=10)
         name = f"trajectories_{p}{'_' + e if e else ''}_N{n}.png"
         atomic_savefig(fig, outdir / name)
         names.append(name)
     return names
 
 
-def _report(rows, figs, quick, qp_solver, wall) -> Report:
+def _report(rows, figs, quick, qp_solver, wall, casadi) -> Report:
     R = Report("Constrained variants")
     failed = [r for r in rows if not r.ok]
+    ipopt = [r for r in rows if r.method == "casadi-ipopt"]
+    rows = [r for r in rows if r.method == "sqp"]
     R.paragraph(f"sqpbmpc {__version__}, Python {sys.version.split()[0]}, {platform.platform()}; QP backend "
                 f"`{qp_solver}`; {'quick' if quick else 'full'} run in {fmt(wall, '.0f')} s"
-                + (f" ({len(failed)} of {len(rows)} runs failed)" if failed else "")
+                + (f" ({len(failed)} of {len(rows) + len(ipopt)} runs failed)" if failed else "")
                 + f". Produced by `sqpbmpc experiment constrained{' --quick' if quick else ''}`; every number "
                 "comes from this run (`results.csv`).")
     R.paragraph("Variants:")
@@ -170,9 +193,61 @@ def _report(rows, figs, quick, qp_solver, wall) -> Report:
                     + ("" if kept else " The clearance holds against the scan a plan is made with: a surface the "
                        "scan shows only once the robot is within the margin (the end of a wall seen edge-on) is met "
                        "by a plan that moves away, or, where none is known to meet it, by a flagged step."))
+    _ipopt_section(R, rows, ipopt, quick, casadi)
     if failed:
         R.heading("Failures")
-        R.table(["case", "variant", "reason"], ([r.case_id, r.variant, r.failure_reason] for r in failed))
+        R.table(["case", "variant", "method", "reason"],
+                ([r.case_id, r.variant, r.method, r.failure_reason] for r in failed))
     for f in figs:
         R.figure(f)
     return R
+
+
+def _ipopt_section(R: Report, sqp, ipopt, quick, casadi) -> None:
+    """CasADi + IPOPT beside the SQP, on the same closed loops with the same constraints."""
+    R.heading("CasADi + IPOPT beside the SQP")
+    if not casadi:
+        R.paragraph("CasADi is not installed (the `casadi` extra), so IPOPT did not run.")
+        return
+    R.paragraph("IPOPT solves every MPC step's NLP with the same constraints "
+                "(`sqpbmpc.experiments.casadi_baseline`: the linear ones as linear constraints on z, the "
+                "goal region and the hard clearance translated from the SymPy expressions the SQP's functions are "
+                "generated from, the same KS aggregate over the same grid nodes and scan segments), from the same "
+                "warm start, with the same tolerance and iteration budget (IPOPT's `constr_viol_tol` is "
+                f"`constraint_tol` = {DEFAULT_MPC_OPTIONS.constraint_tol:g}), in the same controller with the same "
+                "fallbacks; the measures are those of the table above. "
+                + ("Quick run: the variants with nonlinear constraints." if quick else "Every variant.")
+                + " `fallbacks` counts the steps that applied the safe plan, the previous plan or a flagged "
+                "violating plan; `converged`: IPOPT's own convergence test, or the projected-gradient test.")
+    base = {(r.case_id, r.variant): r for r in sqp}
+    pairs = [(base.get((r.case_id, r.variant)), r) for r in ipopt]
+
+    def fallbacks(r):
+        return r.safe_plan_steps + r.previous_plan_steps + r.violating_steps
+
+    def both(a, b, f):
+        return [f(a) if a is not None and a.ok else "-", f(b) if b.ok else "**failed**"]
+
+    R.table(["case", "variant", "cost SQP", "cost IPOPT", "applied violation SQP", "applied violation IPOPT",
+             "fallbacks SQP", "fallbacks IPOPT", "success SQP", "success IPOPT", "converged SQP",
+             "converged IPOPT", "median step SQP (ms)", "median step IPOPT (ms)", "IPOPT / SQP step"],
+            ([f"{b.problem} {b.env} N={b.switches}".replace("  ", " "), b.variant,
+              *both(a, b, lambda r: fmt(r.closed_loop_cost, ".3f")),
+              *both(a, b, lambda r: fmt(r.max_nonlinear_violation, ".2e")), *both(a, b, fallbacks),
+              *both(a, b, lambda r: r.task_success), *both(a, b, lambda r: fmt(r.converged_fraction, ".0%")),
+              *both(a, b, lambda r: fmt(1e3 * r.step_time_median_s, ".1f")),
+              fmt(b.step_time_median_s / a.step_time_median_s, ".1f") + "x" if a is not None and a.ok and b.ok
+              else "-"] for a, b in pairs))
+    done = [(a, b) for a, b in pairs if a is not None and a.ok and b.ok]
+    if done:
+        ratio = np.array([b.step_time_median_s / a.step_time_median_s for a, b in done])
+        cheaper = sum(b.closed_loop_cost < a.closed_loop_cost for a, b in done)
+        lo, mid, hi = (fmt(float(f(ratio)), ".1f") for f in (np.min, np.median, np.max))
+        R.paragraph(f"Over the {len(done)} compared runs: IPOPT's median step is {lo}x to {hi}x the SQP's "
+                    f"(median {mid}x); "
+                    f"its closed-loop cost is lower in {cheaper} of them; the largest violation of an applied plan is "
+                    f"{fmt(max(a.max_nonlinear_violation for a, _ in done), '.2e')} (SQP) and "
+                    f"{fmt(max(b.max_nonlinear_violation for _, b in done), '.2e')} (IPOPT); fallback steps "
+                    f"{sum(fallbacks(a) for a, _ in done)} (SQP) and {sum(fallbacks(b) for _, b in done)} (IPOPT); "
+                    f"collisions {sum(a.collision for a, _ in done)} (SQP) and {sum(b.collision for _, b in done)} "
+                    "(IPOPT).")

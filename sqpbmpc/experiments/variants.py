@@ -47,12 +47,16 @@ class Variant:
         ``build(scenario) -> tuple of constraints`` added to the scenario's problem.
     overrides : dict
         Settings of the problem builder that the variant changes.
+    nonlinear : bool
+        Whether it adds nonlinear constraints (the quick constrained
+        experiment runs CasADi + IPOPT on these).
     """
 
     name: str
     description: str
     build: Callable = field(default=_none)
     overrides: dict = field(default_factory=dict)
+    nonlinear: bool = False
 
 
 #: Half-width of the orbit's goal region (m).
@@ -119,15 +123,15 @@ def variants(problem: str) -> list[Variant]:
                         partial(_rates, ((2, 0.5), (3, 0.5)))),
                 Variant("tighter bounds", "g_s <= 1.5 (instead of 3)", _tight_orbit_bounds),
                 Variant("goal region", f"terminal constraint: plan ends within {GOAL_TOLERANCE:g} m of the orbit",
-                        _orbit_terminal)]
+                        _orbit_terminal, nonlinear=True)]
     if problem == "navigation":
         return [base, dwell,
                 Variant("rate limits", "|change of w| between arcs <= 1 rad/s", partial(_rates, ((1, 1.0),))),
                 Variant("tighter bounds", "v <= 1 m/s (instead of 1.5)", _tight_nav_bounds),
                 Variant("clearance + cost", f"hard clearance {CLEARANCE_MARGIN} m beside the obstacle cost",
-                        _clearance),
+                        _clearance, nonlinear=True),
                 Variant("clearance only", f"hard clearance {CLEARANCE_MARGIN} m in place of the obstacle cost "
-                        "(rho3 = 0)", _clearance, {"rho3": 0.0})]
+                        "(rho3 = 0)", _clearance, {"rho3": 0.0}, nonlinear=True)]
     raise InvalidArgumentError(f"unknown problem {problem!r}; choose from orbit, navigation")
 
 
