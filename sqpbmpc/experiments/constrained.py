@@ -140,7 +140,7 @@ def _figures(outdir: Path, results) -> list[str]:
     return names
 
 
-def _report(rows, figs, quick, qp_solver, wall, casadi) -> Report:
+def _report(rows, figs, quick, qp_solver, wall, casadi: bool | None = None) -> Report:
     R = Report("Constrained variants")
     failed = [r for r in rows if not r.ok]
     ipopt = [r for r in rows if r.method == "casadi-ipopt"]
@@ -203,10 +203,16 @@ def _report(rows, figs, quick, qp_solver, wall, casadi) -> Report:
     return R
 
 
-def _ipopt_section(R: Report, sqp, ipopt, quick, casadi) -> None:
-    """CasADi + IPOPT beside the SQP, on the same closed loops with the same constraints."""
+def _ipopt_section(R: Report, sqp, ipopt, quick, casadi: bool | None) -> None:
+    """CasADi + IPOPT beside the SQP, on the same closed loops with the same constraints.
+
+    ``casadi``: whether IPOPT was to run (``False``: not installed, said so);
+    ``None`` with no IPOPT rows leaves the section out.
+    """
+    if casadi is None and not ipopt:  # a report of rows without IPOPT runs
+        return
     R.heading("CasADi + IPOPT beside the SQP")
-    if not casadi:
+    if casadi is False:
         R.paragraph("CasADi is not installed (the `casadi` extra), so IPOPT did not run.")
         return
     R.paragraph("IPOPT solves every MPC step's NLP with the same constraints "
