@@ -135,8 +135,15 @@ class MultiStart:
     >>> ctl = sqpbmpc.MPCController(sc.problem, sc.dt, theta0=sc.theta0, env_filter=sc.env_filter,
     ...                             multistart=ms)
     >>> step = ctl.step(sc.x0, 0.0, sc.sense(sc.x0))
-    >>> step.ok, ctl.multistart.last["seeds"], ctl.multistart.last["chosen"] in ("warm", "mirror", "cold", "sample")
-    (True, 10, True)
+    >>> step.ok, ctl.multistart.last["chosen"] in ("warm", "mirror", "cold", "sample")
+    (True, True)
+
+    The first warm plan drives straight (:math:`\omega = 0` on every
+    interval), so its mirror is the plan itself and is left out: the cold
+    plan and the 8 samples are screened.
+
+    >>> ctl.multistart.last["seeds"]
+    9
     """
 
     def __init__(self, optimizer: Callable[..., SQPResult] | None = None, *, samples: int = 8, refine: int = 1,
