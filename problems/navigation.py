@@ -29,6 +29,7 @@ never as a NaN cost.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,7 +43,8 @@ from .common import Scenario, settings
 
 __all__ = ["Environment", "ENVIRONMENTS", "navigation_problem", "navigation_expressions", "navigation_parts",
            "NAVIGATION_DEFAULTS", "STATE", "PARAMS", "range_scan", "clean_scan", "mirror_arc", "scan_segments",
-           "segment_rows", "segment_bound", "SEGMENT", "clearance_expression", "clearance_constraint", "stop_plan"]
+           "segment_rows", "segment_bound", "SEGMENT", "clearance_expression", "clearance_constraint", "stop_plan",
+           "surface_distance"]
 
 #: Defaults of ``spec/problems.md``, section 2.
 NAVIGATION_DEFAULTS = dict(
@@ -453,6 +455,25 @@ def segment_rows(points, join: float = 0.8) -> np.ndarray:
         return np.zeros((0, 4))
     a, b = scan_segments(points, join)
     return np.hstack((a, b))
+
+
+def surface_distance(p, points, join: float = 0.8) -> float:
+    r"""The distance from the point ``p`` (x, y) to the sensed surface: the nearest of the scan's segments.
+
+    :math:`\min_k \|p - q_k\|` with :math:`q_k = a_k + t_k (b_k - a_k)`,
+    :math:`t_k = \operatorname{clip}((p - a_k)^T (b_k - a_k) / \|b_k - a_k\|^2, 0, 1)`
+    (:math:`t_k = 0` for a one-point segment), over the segments of
+    :func:`scan_segments`; what the hard clearance (:func:`clearance_constraint`)
+    keeps at least its margin at the plan's nodes. ``inf`` for an empty scan.
+    """
+    rows = segment_rows(points, join)
+    if not len(rows):
+        return math.inf
+    a, ab = rows[:, :2], rows[:, 2:] - rows[:, :2]
+    d = np.asarray(p, dtype=float)[:2] - a
+    L2 = np.einsum("ij,ij->i", ab, ab)
+    t = np.clip(np.where(L2 > 0, np.einsum("ij,ij->i", d, ab) / np.where(L2 > 0, L2, 1.0), 0.0), 0.0, 1.0)
+    return float(np.min(np.hypot(*(d - t[:, None] * ab).T)))
 
 
 def segment_bound(n_points: int) -> int:

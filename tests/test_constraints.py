@@ -319,3 +319,14 @@ def test_vectorized_path_constraint_needs_equal_parameter_counts():
     with pytest.raises(ProblemDefinitionError, match="same number of parameters"):
         sqpbmpc.SwitchedProblem([b2, b1], lambda x, th, e: 0.0, lambda x, e: float(x @ x), 1.0,
                                 constraints=[PathConstraint(lambda X, Th, e: X[:, 0], vectorized=True)])
+
+
+def test_surface_distance_is_the_distance_to_the_nearest_scan_segment():
+    """Known geometry: a wall of three hits (one segment), a lone hit, and an empty scan."""
+    from sqpbmpc.problems.navigation import surface_distance
+
+    wall = np.array([[2.0, -0.5], [2.0, 0.0], [2.0, 0.5]])  # joined into segments along x = 2
+    assert surface_distance([1.0, 0.2, 0.0], wall) == pytest.approx(1.0, abs=1e-15)  # beside the wall
+    assert surface_distance([2.0, 1.5, 0.0], wall) == pytest.approx(1.0, abs=1e-15)  # past its end
+    assert surface_distance([0.0, 0.0], np.array([[3.0, 4.0]])) == pytest.approx(5.0, abs=1e-15)
+    assert surface_distance([0.0, 0.0], np.zeros((0, 2))) == np.inf

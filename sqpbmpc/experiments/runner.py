@@ -220,19 +220,9 @@ def _orbit_metrics(sc, log: ClosedLoopLog) -> dict:
 
 def _min_sensed_distance(sc, log: ClosedLoopLog) -> float:
     """Smallest distance from the robot to the surface its scan sees, over the steps."""
-    from sqpbmpc.problems.navigation import scan_segments
+    from sqpbmpc.problems.navigation import surface_distance
 
-    best = np.inf
-    for r in log.rows:
-        pts = sc.sense(r["x"])
-        if len(pts):
-            a, b = scan_segments(pts)
-            ab = b - a
-            L2 = np.einsum("ij,ij->i", ab, ab)
-            t = np.clip(np.where(L2 > 0, np.einsum("ij,ij->i", r["x"][:2] - a, ab) / np.where(L2 > 0, L2, 1), 0), 0, 1)
-            q = a + t[:, None] * ab
-            best = min(best, float(np.min(np.hypot(*(r["x"][:2] - q).T))))
-    return best
+    return min((surface_distance(r["x"], sc.sense(r["x"])) for r in log.rows), default=np.inf)
 
 
 def _base_row(case: Case) -> dict:
