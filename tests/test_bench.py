@@ -30,3 +30,16 @@ def test_same_state_comparison_follows_ipopts_own_closed_loop():
     rel = np.abs(ours / theirs - 1.0)
     assert np.median(rel) < 1e-3 and rel.max() < 5e-2  # the same steps: equal optima but for the cold first one
     assert not np.allclose(ours, theirs, rtol=1e-12, atol=0)  # two different solvers, not one result twice
+
+
+def test_every_target_is_judged_in_the_direction_its_text_says():
+    """'at least', '>=' and 'faster' targets need the figure at or above the limit, '<=' ones at or below."""
+    from sqpbmpc.experiments.performance import TARGETS, target_met
+
+    for key, text, limit, at_least in TARGETS:
+        assert at_least == (">=" in text or "at least" in text), key
+        assert at_least != ("<=" in text and ">=" not in text), key
+        assert target_met(limit, limit, at_least)
+        assert target_met(2.0 * limit, limit, at_least) == at_least
+        assert target_met(0.5 * limit, limit, at_least) != at_least
+    assert target_met(1266.15, 10.0, True)  # compile time / slowest step of a bench run, reported not met before

@@ -32,28 +32,35 @@ from .cases import Case
 from .report import Report, fmt
 from .runner import run_case
 
-__all__ = ["run_benchmarks", "BenchReport", "SideBySide", "same_step_controller", "TARGETS"]
+__all__ = ["run_benchmarks", "BenchReport", "SideBySide", "same_step_controller", "TARGETS", "target_met"]
 
-#: The performance targets of the project (issue 7), as (key, description, limit).
+#: The performance targets of the project (issues 7 and 15), as (key, description, limit, at_least): met when
+#: the figure is at least the limit (``at_least``) or at most it.
 TARGETS = (
-    ("orbit_step_median_ms", "MPC step, orbit N=2 warm: median <= 5 ms", 5.0),
-    ("orbit_step_p90_ms", "MPC step, orbit N=2 warm: p90 <= 15 ms", 15.0),
-    ("navigation_step_median_ms", "MPC step, navigation N=2: median <= 3 ms", 3.0),
-    ("gradient_over_cost", "one gradient <= 4 cost evaluations (orbit N=2)", 4.0),
-    ("casadi_speedup_orbit", "at least 10x faster per MPC step than CasADi + IPOPT, closed loops (orbit N=2)", 10.0),
+    ("orbit_step_median_ms", "MPC step, orbit N=2 warm: median <= 5 ms", 5.0, False),
+    ("orbit_step_p90_ms", "MPC step, orbit N=2 warm: p90 <= 15 ms", 15.0, False),
+    ("navigation_step_median_ms", "MPC step, navigation N=2: median <= 3 ms", 3.0, False),
+    ("gradient_over_cost", "one gradient <= 4 cost evaluations (orbit N=2)", 4.0, False),
+    ("casadi_speedup_orbit", "at least 10x faster per MPC step than CasADi + IPOPT, closed loops (orbit N=2)", 10.0,
+     True),
     ("casadi_speedup_navigation",
-     "at least 10x faster per MPC step than CasADi + IPOPT, closed loops (navigation N=2)", 10.0),
+     "at least 10x faster per MPC step than CasADi + IPOPT, closed loops (navigation N=2)", 10.0, True),
     ("same_state_speedup_orbit",
-     "at least 10x faster per MPC step than CasADi + IPOPT, same steps back to back (orbit N=2)", 10.0),
+     "at least 10x faster per MPC step than CasADi + IPOPT, same steps back to back (orbit N=2)", 10.0, True),
     ("same_state_speedup_navigation",
-     "at least 10x faster per MPC step than CasADi + IPOPT, same steps back to back (navigation N=2)", 10.0),
+     "at least 10x faster per MPC step than CasADi + IPOPT, same steps back to back (navigation N=2)", 10.0, True),
     ("symbolic_speedup", "symbolic model >= 30x faster per open-loop solve than plain callables (issue 15 example)",
-     30.0),
+     30.0, True),
     ("cache_speedup_orbit", "second process builds and solves >= 3x faster than the first (disk cache, orbit N=2)",
-     3.0),
+     3.0, True),
     ("jit_free_steps_orbit", "no MPC step pays the compile: compile time / slowest step >= 10 (fresh process, orbit)",
-     10.0),
+     10.0, True),
 )
+
+
+def target_met(value: float, limit: float, at_least: bool) -> bool:
+    """Whether a measured figure meets its target: ``value >= limit`` if ``at_least``, else ``value <= limit``."""
+    return value >= limit if at_least else value <= limit
 
 
 class BenchReport(Report):
@@ -548,13 +555,12 @@ def run_benchmarks(quick: bool = False, qp_solver: str = DEFAULT_QP_SOLVER, echo
             fn()
     rep.heading("Targets")
     rows = []
-    for key, text, limit in TARGETS:
+    for key, text, limit, at_least in TARGETS:
         v = rep.figures.get(key)
         if v is None:
             rows.append([text, "not measured", "-"])
             continue
-        met = v >= limit if "speedup" in key else v <= limit
-        rows.append([text, fmt(v, ".2f"), "met" if met else "**not met**"])
+        rows.append([text, fmt(v, ".2f"), "met" if target_met(v, limit, at_least) else "**not met**"])
     for key in ("orbit", "navigation"):
         r = rep.figures.get(f"casadi_cost_ratio_{key}")
         if r is not None:
