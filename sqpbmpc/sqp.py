@@ -681,7 +681,10 @@ class _SQPSolver:
         in the region (the feasibility QP: zero gradient, unit weight).
         Returns ``(step, best)`` with ``best`` that largest reduction's
         remaining violation (``None`` if the step met the linearization), or
-        ``None`` if no backend succeeded.
+        ``None`` if no backend succeeded. A step that already removes a tenth
+        of :math:`\|h^+\|_1` passes the rule whatever the largest reduction
+        is; then the feasibility QP is not solved and ``best`` is the step's
+        own remaining violation (an upper bound, which makes the same decisions).
         """
         options = self.options
         lin0 = float(np.maximum(h, 0.0).sum())
@@ -691,6 +694,10 @@ class _SQPSolver:
         lin = float(np.maximum(h + Jh @ step[0], 0.0).sum())
         if lin <= options.constraint_tol:
             return step, None
+        if lin0 > 1e-8 and lin0 - lin >= 0.1 * lin0:
+            # Already a tenth of lin0 >= lin0 - best: the rule keeps mu whatever best is, and best <= lin
+            # cannot flag a stationary violation either (lin0 - lin > 1e-9 max(lin0, 1)). No feasibility QP.
+            return step, lin
         feasible = self.tr_step(z, np.zeros_like(g), h, Jh, radius, penalty=1.0)
         best = lin if feasible is None else min(lin, float(np.maximum(h + Jh @ feasible[0], 0.0).sum()))
         while lin0 - lin < 0.1 * (lin0 - best) and self.mu < options.max_penalty:
