@@ -15,6 +15,7 @@ if not casadi_baseline.casadi_available():
     pytest.skip("casadi is not installed", allow_module_level=True)
 
 
+@pytest.mark.slow  # 50 s: two closed loops with IPOPT
 def test_same_state_comparison_follows_ipopts_own_closed_loop():
     """Solving each step with the SQP too must not change IPOPT's loop, and both solve the same step."""
     sc = orbit_problem(2)

@@ -325,6 +325,7 @@ def test_outer_methods_measure_violation_by_plan_violation():
     assert step.violation(step.project(bad)) == 0.0
 
 
+@pytest.mark.slow  # 30 s: IPOPT NLP builds for every problem
 def test_casadi_transcription_is_the_same_cost():
     pytest.importorskip("casadi", reason="casadi is not installed (the casadi extra)")
     from sqpbmpc.experiments.casadi_baseline import CasadiIpopt, CasadiStepSolver, solve_mpc_step
