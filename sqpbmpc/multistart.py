@@ -99,9 +99,12 @@ class MultiStart:
         plus or minus one where a bound is infinite; 1 where the bounds are
         equal) and the horizon :math:`\Delta` for a switch time. ``0`` tries
         every seed but exact copies of the warm plan. On the navigation problem this skips about half the
-        refinements (the mirrors of nearly straight plans) with the same
-        routes: every adopted seed measured lay at least 0.49 from the warm
-        plan, the skipped ones at most 0.04.
+        refinements (the mirrors of nearly straight plans: at most 0.04 from
+        the warm plan, where every adopted seed measured lay at least 0.49
+        from it); of the 24 closed loops of the route-robustness starts, 23
+        kept their cost exactly (forest from the nominal start: 5.02 -> 7.41,
+        the freed refinement found a plan predicted far cheaper, and the route
+        turned out costlier).
     promising : float, default inf
         :math:`p \ge 1`: refine only seeds whose screened cost is at most
         :math:`J_w + (p - 1) \max(|J_w|, 1)` (a raw seed far above the
