@@ -1192,23 +1192,21 @@ class SymbolicPathConstraint(PathConstraint):
                                        "environment; give max_rows to bound how many")
         return int(self._max_rows(int(env_rows)))
 
-    def _c(self, X, Th, env):
+    def _nodes(self, fn, X, Th, env, width: int | None = None):
+        """``fn(X, Th, rows)`` at every node and row; without rows one row: ``empty``, or zeros of ``width``."""
         R = self.rows(env)
-        if not R.shape[0]:
-            return np.full((X.shape[0], 1), self._empty)
-        return self._plain.value(X, Th, R)
+        if R.shape[0]:
+            return fn(X, Th, R)
+        return np.full((X.shape[0], 1), self._empty) if width is None else np.zeros((X.shape[0], 1, width))
+
+    def _c(self, X, Th, env):
+        return self._nodes(self._plain.value, X, Th, env)
 
     def _cx(self, X, Th, env):
-        R = self.rows(env)
-        if not R.shape[0]:
-            return np.zeros((X.shape[0], 1, X.shape[1]))
-        return self._plain.dx(X, Th, R)
+        return self._nodes(self._plain.dx, X, Th, env, X.shape[1])
 
     def _cp(self, X, Th, env):
-        R = self.rows(env)
-        if not R.shape[0]:
-            return np.zeros((X.shape[0], 1, Th.shape[1]))
-        return self._plain.dp(X, Th, R)
+        return self._nodes(self._plain.dp, X, Th, env, Th.shape[1])
 
     @property
     def state(self) -> tuple:
