@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from sqpbmpc import InvalidArgumentError, MultiStart, PathConstraint, SwitchedProblem, symbolic
+from sqpbmpc import InvalidArgumentError, MultiStart, SwitchedProblem, symbolic
 from sqpbmpc._validation import non_negative_float, non_negative_int
 from sqpbmpc.jit import use_compiled
 
@@ -460,20 +460,24 @@ def segment_rows(points, join: float = 0.8) -> np.ndarray:
 def surface_distance(p, points, join: float = 0.8) -> float:
     r"""The distance from the point ``p`` (x, y) to the sensed surface: the nearest of the scan's segments.
 
-    :math:`\min_k \|p - q_k\|` with :math:`q_k = a_k + t_k (b_k - a_k)`,
-    :math:`t_k = \operatorname{clip}((p - a_k)^T (b_k - a_k) / \|b_k - a_k\|^2, 0, 1)`
-    (:math:`t_k = 0` for a one-point segment), over the segments of
-    :func:`scan_segments`; what the hard clearance (:func:`clearance_constraint`)
-    keeps at least its margin at the plan's nodes. ``inf`` for an empty scan.
+    :math:`\min_k \operatorname{dist}(p, [a_k, b_k]) = \sqrt{-\max_k c_k}` with :math:`c_k` the
+    clearance of :func:`clearance_expression` for the margin 0 at the rows of :func:`segment_rows`:
+    the same expression the hard clearance (:func:`clearance_constraint`) keeps below zero at the
+    plan's nodes. ``inf`` for an empty scan.
     """
-    rows = segment_rows(points, join)
-    if not len(rows):
+    con = _distance_constraint(float(join))
+    if not len(con.rows(points)):
         return math.inf
-    a, ab = rows[:, :2], rows[:, 2:] - rows[:, :2]
-    d = np.asarray(p, dtype=float)[:2] - a
-    L2 = np.einsum("ij,ij->i", ab, ab)
-    t = np.clip(np.where(L2 > 0, np.einsum("ij,ij->i", d, ab) / np.where(L2 > 0, L2, 1.0), 0.0), 0.0, 1.0)
-    return float(np.min(np.hypot(*(d - t[:, None] * ab).T)))
+    X = np.zeros((1, len(STATE)))
+    X[0, :2] = np.asarray(p, dtype=float)[:2]
+    c = con.node_values(X, [np.zeros(len(PARAMS))], np.zeros(1, dtype=np.int64), points)
+    return math.sqrt(max(0.0, -float(c.max())))
+
+
+@functools.lru_cache(maxsize=None)
+def _distance_constraint(join: float) -> symbolic.SymbolicPathConstraint:
+    """The clearance with margin 0 (its values are minus the squared distances), once per join spacing."""
+    return clearance_constraint(0.0, join)
 
 
 def segment_bound(n_points: int) -> int:
@@ -481,7 +485,7 @@ def segment_bound(n_points: int) -> int:
     return 2 * int(n_points)
 
 
-def clearance_constraint(margin: float, join: float = 0.8, rho: float = 200.0) -> PathConstraint:
+def clearance_constraint(margin: float, join: float = 0.8, rho: float = 200.0) -> symbolic.SymbolicPathConstraint:
     r"""Hard clearance from the sensed obstacle surface along the whole plan.
 
     At every grid node, :math:`c_k = m^2 - \operatorname{dist}(p, \sigma_k)^2 \le 0` for every
