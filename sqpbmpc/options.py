@@ -86,6 +86,8 @@ class SQPOptions:
     trust_radius: float = 0.1
     #: Largest trust-region radius, in the same units.
     max_trust_radius: float = 1.0
+    #: Largest number of second-order corrections of a rejected trust-region step (0: none).
+    max_soc: int = 1
     #: Powell damping threshold :math:`\\eta` of the BFGS update.
     bfgs_damping: float = 0.2
     #: Largest condition number of the BFGS matrix (smaller eigenvalues are raised).
@@ -112,7 +114,7 @@ class SQPOptions:
             real_number(getattr(self, name), f"SQPOptions.{name}", err)
         if self.qp_tol is not None:
             positive_float(self.qp_tol, "SQPOptions.qp_tol (or None)", err, allow_inf=True)
-        for name in ("max_iter", "max_backtracks"):
+        for name in ("max_iter", "max_backtracks", "max_soc"):
             non_negative_int(getattr(self, name), f"SQPOptions.{name}", err)
         if not isinstance(self.qp_options, Mapping):
             raise InvalidArgumentError(f"SQPOptions.qp_options must be a mapping, got {self.qp_options!r}")

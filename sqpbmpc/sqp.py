@@ -43,10 +43,12 @@ by the ratio of the actual to the predicted decrease
     \rho = \frac{\phi(z) - \phi(z + d)}
                  {-g^T d - \tfrac12 d^T B d + \mu \big(\|h^+\|_1 - \|(h + \nabla h\, d)^+\|_1\big)} .
 
-A step with :math:`\rho < \eta = 0.05` is retried once with a second-order
-correction against the Maratos effect: the QP again with :math:`h` replaced
+A step with :math:`\rho < \eta = 0.05` is retried with second-order
+corrections against the Maratos effect: the QP again with :math:`h` replaced
 by :math:`h(z + d) - \nabla h(z)\, d`, so that the constraints' curvature
-along :math:`d` is accounted for; if that fails too and the constraints are violated, a *restoration* step
+along :math:`d` is accounted for, and again from each corrected trial while
+its violation falls (up to ``max_soc`` corrections, Wachter and Biegler's
+rule; the one of lowest merit is judged); if that fails too and the constraints are violated, a *restoration* step
 follows: the QP with the cost left out and no trust region, searched along
 on a sufficient decrease of the violation alone (``"restoration"`` in
 ``fallbacks``); otherwise the step is rejected and :math:`\Delta` shrinks to
@@ -655,6 +657,35 @@ class _SQPSolver:
             return None
         return w, ev, hw, self.merit(ev, hw)
 
+    def corrected(self, z: np.ndarray, g: np.ndarray, d: np.ndarray, new: tuple, Jh: np.ndarray,
+                  radius: np.ndarray) -> tuple[np.ndarray, Evaluation, np.ndarray, float] | None:
+        r"""The best (lowest merit) of up to ``max_soc`` second-order corrections of the trial ``z + d``.
+
+        Correction :math:`k` solves the trust-region QP at :math:`z` with
+        :math:`h` replaced by :math:`h(z + d_{k-1}) - \nabla h(z)\, d_{k-1}`
+        (:math:`d_0 = d`), whose linearization is exact at the last trial; the
+        corrections go on while the trial's violation is above
+        ``constraint_tol`` and falls by at least a hundredth each time
+        (Wachter and Biegler 2006, :math:`\kappa_{soc} = 0.99`). Returns
+        ``(point, evaluation, constraint values, merit)`` or None.
+        """
+        best = None
+        tol = self.options.constraint_tol
+        for _ in range(self.options.max_soc):
+            soc = self.tr_step(z, g, new[2] - Jh @ d, Jh, radius)
+            if soc is None:
+                break
+            again = self.trial(z, soc[0])
+            if again is None:
+                break
+            if best is None or again[3] < best[3]:
+                best = again
+            v_old, v_new = float(np.max(new[2], initial=0.0)), float(np.max(again[2], initial=0.0))
+            if v_new <= tol or v_new > 0.99 * v_old:
+                break
+            d, new = soc[0], again
+        return best
+
     def tr_step(self, z: np.ndarray, g: np.ndarray, h: np.ndarray, Jh: np.ndarray, radius: np.ndarray,
                 penalty: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | None:
         """``(d, slacks, multipliers)`` of the QP inside the trust region, or None if no backend succeeded.
@@ -755,13 +786,11 @@ class _SQPSolver:
             new = self.trial(z, d) if pred > 0.0 else None
             rho = (phi0 - new[3]) / pred if new is not None else -math.inf
             if rho < eta and new is not None and pred > 0.0:
-                # Second-order correction: the constraints' curvature along d, seen at the trial point.
-                soc = self.tr_step(z, g, new[2] - Jh @ d, Jh, delta * scale)
-                if soc is not None:
-                    again = self.trial(z, soc[0])
-                    if again is not None and (phi0 - again[3]) / pred >= eta:
-                        new, rho = again, (phi0 - again[3]) / pred
-                        cnt.fallbacks.append("soc")
+                # Second-order corrections: the constraints' curvature along d, seen at the trial point.
+                again = self.corrected(z, g, d, new, Jh, delta * scale)
+                if again is not None and (phi0 - again[3]) / pred >= eta:
+                    new, rho = again, (phi0 - again[3]) / pred
+                    cnt.fallbacks.append("soc")
             restored = False
             if rho < eta and viol > ctol:
                 # Feasibility restoration: a step on the violation alone, not bounded by the region.

@@ -268,7 +268,7 @@ def test_min_first_interval_and_projection_of_start():
 
 
 @pytest.mark.parametrize("bad", [dict(tol=0), dict(max_iter=-1), dict(backtrack=1.5), dict(armijo=0.7),
-                                 dict(qp_tol=-1.0), dict(max_time=float("nan"))])
+                                 dict(qp_tol=-1.0), dict(max_time=float("nan")), dict(max_soc=-1), dict(max_soc=1.5)])
 def test_options_validation(bad):
     with pytest.raises(sqpbmpc.InvalidArgumentError):
         SQPOptions(**bad)
