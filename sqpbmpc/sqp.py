@@ -62,10 +62,14 @@ tenfold while the linearized constraints cannot be met inside the region.
 KKT point of the constrained problem: the QP step, strictly inside the trust
 region, below ``tol`` in the scaled infinity norm with the constraints met to
 ``constraint_tol`` (the QP's optimality conditions at :math:`d = 0` are the
-problem's, with the QP's multipliers); and as
+problem's, with the QP's multipliers); a region that has shrunk below
+``100 tol`` certifies nothing (there "strictly inside" is the QP's rounding),
+and then the QP of the initial region :math:`\Delta_0` must give that small
+step too. A region that collapses where no such certificate holds stops as
+:attr:`~sqpbmpc.SQPStatus.NO_DESCENT`, not as a success; and as
 :attr:`~sqpbmpc.SQPStatus.LOCALLY_INFEASIBLE` when the constraints are
 violated and no step inside any region reduces the violation at the largest
-penalty. Every QP solve counts as an iteration. Problems without nonlinear
+penalty. Every QP solve counts as an iteration (but for the certificate's). Problems without nonlinear
 constraints keep the line search and its iterates.
 """
 
@@ -626,10 +630,10 @@ class _SQPSolver:
                 status = SQPStatus.CONVERGED
         return self.finish(z, ev, status, nit)
 
-    def finish(self, z: np.ndarray, ev: Evaluation, status: SQPStatus, nit: int) -> SQPResult:
-        """The result of the last iterate, with notes on recovered failures and violated constraints."""
+    def finish(self, z: np.ndarray, ev: Evaluation, status: SQPStatus, nit: int, note: str = "") -> SQPResult:
+        """The result of the last iterate, with ``note`` and notes on recovered failures and violated constraints."""
         cnt, h = self.counters, self.h
-        notes = []
+        notes = [note] if note else []
         if cnt.qp_failures:
             notes.append(f"{cnt.qp_failures} of {cnt.qp_solves} QP solves failed and were recovered")
         if cnt.no_descent_steps:
@@ -685,6 +689,22 @@ class _SQPSolver:
                 break
             d, new = soc[0], again
         return best
+
+    def certified(self, z: np.ndarray, g: np.ndarray, h: np.ndarray, Jh: np.ndarray) -> bool:
+        r"""Whether the QP of the initial region :math:`\Delta_0` (``trust_radius``) certifies ``z`` a KKT point.
+
+        A QP step strictly inside its trust region is one of the QP without
+        the region, so a step below ``tol`` that meets the linearized
+        constraints is a KKT certificate; but not in a region that has
+        shrunk to the QP's own accuracy, where "inside" is rounding. Costs one
+        QP solve (not counted as an iteration).
+        """
+        step = self.tr_step(z, g, h, Jh, self.options.trust_radius * self.scale)
+        if step is None:
+            return False
+        d = step[0]
+        return (float(np.max(np.abs(d) / self.scale, initial=0.0)) <= self.options.tol
+                and float(np.maximum(h + Jh @ d, 0.0).sum()) <= self.options.constraint_tol)
 
     def tr_step(self, z: np.ndarray, g: np.ndarray, h: np.ndarray, Jh: np.ndarray, radius: np.ndarray,
                 penalty: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | None:
@@ -746,6 +766,7 @@ class _SQPSolver:
         ctol, eta = options.constraint_tol, 0.05
         delta = options.trust_radius
         status = SQPStatus.MAX_ITER
+        note = ""
         nit = 0
         lam = None
         while nit < options.max_iter:
@@ -769,7 +790,8 @@ class _SQPSolver:
             dn = float(np.max(np.abs(d) / scale, initial=0.0))
             inside = dn < 0.99 * delta
             self.stationarity = dn
-            if inside and dn <= options.tol and viol <= ctol:
+            if (inside and dn <= options.tol and viol <= ctol
+                    and (delta >= 100.0 * options.tol or self.certified(z, g, h, Jh))):
                 status = SQPStatus.CONVERGED
                 break
             lin0 = float(np.maximum(h, 0.0).sum())
@@ -803,7 +825,13 @@ class _SQPSolver:
             if rho < eta:  # rejected: shrink the region around z
                 delta = 0.25 * max(dn, 1e-3 * delta) if dn > 0.0 else 0.25 * delta
                 if delta * float(np.max(scale, initial=1.0)) <= options.step_tol or not pred > 0.0 and inside:
-                    status = SQPStatus.SMALL_STEP if viol <= ctol else SQPStatus.LOCALLY_INFEASIBLE
+                    # The region collapsed: converged only where a step of the initial region certifies it.
+                    if viol > ctol:
+                        status = SQPStatus.LOCALLY_INFEASIBLE
+                    elif self.certified(z, g, h, Jh):
+                        status = SQPStatus.CONVERGED
+                    else:
+                        status, note = SQPStatus.NO_DESCENT, "the trust region collapsed at a point that is not stationary"
                     break
                 continue
             if time.perf_counter() - self.t_start >= options.max_time:
@@ -841,7 +869,7 @@ class _SQPSolver:
                     and decrease <= options.ftol * max(1.0, abs(ev.fun))):
                 status = SQPStatus.SMALL_DECREASE
                 break
-        return self.finish(z, ev, status, nit)
+        return self.finish(z, ev, status, nit, note)
 
 
 @dataclass(frozen=True)

@@ -82,3 +82,45 @@ def test_a_start_inside_the_margin_is_locally_infeasible_not_a_crash():
     res = solve_sqp(P, x0, 0.0, sc.theta0, sc.initial_tau(), sc.sense(x0), min_first_interval=sc.dt)
     assert res.status == SQPStatus.LOCALLY_INFEASIBLE and res.nit <= 100, res
     assert 0.0 < res.constraint_violation < 0.05
+
+
+def _sine_curve():
+    r"""x' = theta on [0, 1] from 0, cost 0.1 |theta|^2 - x_1(1), s.t. x_2(1) = sin(2 x_1(1)) as two inequalities.
+
+    Along the curve the cost is :math:`F(s) = 0.1 (s^2 + \sin^2 2s) - s` with :math:`s = x_1(1) = \theta_1`;
+    its KKT points solve :math:`F'(s) = 0.2 s + 0.2 \sin 4s - 1 = 0`. The optimum lies several units along
+    a curved boundary from the starts below, which every step must follow.
+    """
+    beh = Behavior(lambda x, th: th.copy(), 2, jac_x=lambda x, th: np.zeros((2, 2)),
+                   jac_params=lambda x, th: np.eye(2))
+
+    def jac(x, env):
+        c = 2.0 * np.cos(2.0 * x[0])
+        return np.array([[-c, 1.0], [c, -1.0]])
+
+    curve = TerminalConstraint(lambda x, env: np.array([x[1] - np.sin(2.0 * x[0]), np.sin(2.0 * x[0]) - x[1]]),
+                               jac, name="x2 = sin(2 x1)")
+    return SwitchedProblem([beh], lambda x, th, env: 0.1 * float(th @ th), lambda x, env: -x[0], horizon=1.0,
+                           params_lower=[-5.0, -5.0], params_upper=[5.0, 5.0], steps_per_interval=4,
+                           constraints=[curve])
+
+
+_CURVE_STARTS = [(0.0, 0.0), (0.5, 0.8), (-1.0, 0.5)]
+
+
+@pytest.mark.parametrize("max_soc", [1, 4])
+@pytest.mark.parametrize("start", _CURVE_STARTS)
+def test_a_converged_status_is_a_kkt_point(start, max_soc):
+    """Success only at a KKT point: along the curve F'(s) = 0, on it to the tolerance.
+
+    With one correction per step the region used to shrink to 1e-13 at s = 2.62 (F' = -0.65) and a QP step
+    "strictly inside" that region by rounding was reported CONVERGED; the step of the initial region now
+    has to certify it, and the stall is NO_DESCENT.
+    """
+    res = solve_sqp(_sine_curve(), np.zeros(2), 0.0, [np.array(start)], [], options=SQPOptions(max_soc=max_soc))
+    s, y = res.theta[0]
+    if res.success:
+        assert abs(0.2 * s + 0.2 * np.sin(4.0 * s) - 1.0) <= 1e-4, res
+        assert abs(y - np.sin(2.0 * s)) <= 1e-6, res
+    else:
+        assert res.status in (SQPStatus.NO_DESCENT, SQPStatus.MAX_ITER), res
