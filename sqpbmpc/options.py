@@ -86,8 +86,9 @@ class SQPOptions:
     trust_radius: float = 0.1
     #: Largest trust-region radius, in the same units.
     max_trust_radius: float = 1.0
-    #: Largest number of second-order corrections of a rejected trust-region step (0: none).
-    max_soc: int = 1
+    #: Largest number of second-order corrections of a rejected trust-region step, each from the last
+    #: corrected trial while its violation falls (Wachter and Biegler's :math:`p_{max} = 4`); 0: none.
+    max_soc: int = 4
     #: Powell damping threshold :math:`\\eta` of the BFGS update.
     bfgs_damping: float = 0.2
     #: Largest condition number of the BFGS matrix (smaller eigenvalues are raised).

@@ -124,3 +124,20 @@ def test_a_converged_status_is_a_kkt_point(start, max_soc):
         assert abs(y - np.sin(2.0 * s)) <= 1e-6, res
     else:
         assert res.status in (SQPStatus.NO_DESCENT, SQPStatus.MAX_ITER), res
+
+
+@pytest.mark.parametrize("start", [(0.0, 0.0), (-1.0, 0.5)])
+def test_repeated_corrections_follow_a_curved_boundary_to_the_optimum(start):
+    """Default options reach the optimum several units along the curve: F'(s*) = 0 at s* = 4.7703.
+
+    With one correction per step (``max_soc=1``) the same starts stall at s = 3.56 and 0.40 after 200
+    iterations: each corrected trial keeps a residual violation that the penalty weight makes costly, so
+    the region never grows.
+    """
+    from scipy.optimize import brentq
+
+    s_star = brentq(lambda s: 0.2 * s + 0.2 * np.sin(4.0 * s) - 1.0, 4.6, 4.9)
+    res = solve_sqp(_sine_curve(), np.zeros(2), 0.0, [np.array(start)], [])
+    assert res.status == SQPStatus.CONVERGED and res.nit <= 60, res
+    assert res.theta[0][0] == pytest.approx(s_star, abs=1e-5)
+    assert res.constraint_violation <= 1e-6
