@@ -57,7 +57,7 @@ STATUS_MESSAGES: dict[int, str] = {
     SQPStatus.MAX_ITER: "stopped: iteration budget max_iter reached",
     SQPStatus.MAX_TIME: "stopped: time budget max_time reached",
     SQPStatus.CALLBACK: "stopped by the callback",
-    SQPStatus.NO_DESCENT: "stopped: no descent step found (line search and gradient step failed)",
+    SQPStatus.NO_DESCENT: "stopped: no descent step found (line search and gradient step, or trust region, failed)",
     SQPStatus.SIMULATION_FAILED: "failed: the initial plan could not be simulated",
     SQPStatus.LOCALLY_INFEASIBLE: "failed: locally infeasible (no step reduces the nonlinear constraints' violation)",
 }
