@@ -377,13 +377,12 @@ def stop_plan(problem: SwitchedProblem):
 
     With :math:`v = 0` the robot stays at ``x``, so the plan meets a hard
     clearance (:func:`clearance_constraint`) exactly when the current position
-    does, against the current scan, up to the KS aggregate's conservatism: its
-    ``K`` grid nodes after ``t`` all have the same values :math:`c_j`, so the
-    aggregate is at least :math:`\max_j c_j + \log(K)/\rho` and the squared
-    distance to the sensed surface must exceed :math:`m^2` by at least
-    :math:`\log K/\rho` (with the defaults, ``K = 60`` and
-    :math:`\rho = 200`: a distance of about 0.472 m for a margin of 0.45 m).
-    A robot closer than that has no plan known to meet it: the controller
+    does, against the current scan: the controller checks the constraint at
+    every node (:func:`sqpbmpc.mpc.nonlinear_violation`), not its KS aggregate,
+    which for the ``K = 60`` equal node values of a robot at rest exceeds
+    them by :math:`\log K/\rho` (with :math:`\rho = 200` the aggregate would
+    refuse the stop plan up to a distance of 0.472 m for a margin of 0.45 m).
+    A robot inside the margin has no plan known to meet it: the controller
     then applies the least-violating plan and flags the step
     (``safe = "none"``).
 

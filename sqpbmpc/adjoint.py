@@ -62,7 +62,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .constraints import TerminalConstraint
-from .exceptions import SimulationError
+from .exceptions import InvalidArgumentError, SimulationError
 from .simulate import RK4_B, RK4_C
 
 __all__ = ["Gradient", "rk4_adjoint", "backward", "cost_gradient", "nonlinear_constraints"]
@@ -287,12 +287,23 @@ def cost_gradient(sweep) -> tuple[np.ndarray, Gradient]:
     return grad, structured
 
 
-def nonlinear_constraints(evaluation, jacobian: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+def nonlinear_constraints(evaluation, jacobian: bool = False,
+                          aggregate: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
     r"""Values (and Jacobian over ``z``) of a problem's nonlinear constraints at an evaluated plan.
 
     Terminal constraints contribute their components :math:`g_j(x(t_0 + \Delta))`;
-    each path constraint one value, the KS aggregate of its node values
-    (see :mod:`sqpbmpc.constraints`). Jacobian rows come from adjoint sweeps
+    each path constraint one value, the KS aggregate of its values
+    :math:`c_k` at the grid nodes after :math:`t_0` (each node's components
+    counted apart; :math:`K` values in all, see :mod:`sqpbmpc.constraints`),
+
+    .. math::
+
+        \mathrm{KS}(c) = c_{\max} + \frac{1}{\rho} \log \sum_k e^{\rho (c_k - c_{\max})}
+        \in \Big[c_{\max},\ c_{\max} + \frac{\log K}{\rho}\Big]
+
+    (smooth: what the SQP linearizes), or with ``aggregate=False`` their
+    largest, :math:`c_{\max}`: the constraint itself, whose violation the
+    aggregate overstates by up to :math:`\log K / \rho`. Jacobian rows come from adjoint sweeps
     of the evaluation's own simulation: the costate starts from
     :math:`\nabla g_j` (terminal) or collects the KS-weighted node gradients
     (path), with the running cost switched off.
@@ -303,7 +314,10 @@ def nonlinear_constraints(evaluation, jacobian: bool = False) -> tuple[np.ndarra
         An evaluated plan (:func:`~sqpbmpc.evaluation.evaluate`); its
         environment data are those the constraints see.
     jacobian : bool, default False
-        Also compute :math:`\partial h / \partial z`.
+        Also compute :math:`\partial h / \partial z` (of the aggregates).
+    aggregate : bool, default True
+        A path constraint's value is its KS aggregate; ``False``: its largest
+        node value (no Jacobian).
 
     Returns
     -------
@@ -316,7 +330,11 @@ def nonlinear_constraints(evaluation, jacobian: bool = False) -> tuple[np.ndarra
     ------
     SimulationError
         If a constraint value is not finite.
+    InvalidArgumentError
+        For ``jacobian`` without ``aggregate`` (the largest node value is not differentiable).
     """
+    if jacobian and not aggregate:
+        raise InvalidArgumentError("the Jacobian is that of the KS aggregates: jacobian=True needs aggregate=True")
     sweep = evaluation.sweep
     P = sweep.problem
     env = sweep.env
@@ -339,6 +357,9 @@ def nonlinear_constraints(evaluation, jacobian: bool = False) -> tuple[np.ndarra
         X, iv = traj.x[1:], traj.interval[1:]  # the nodes after t0
         cv = c.node_values(X, sweep.thetas, iv, env)
         cmax = float(cv.max())
+        if not aggregate:
+            vals.append(cmax)
+            continue
         w = np.exp(c.rho * (cv - cmax))
         total = w.sum()
         vals.append(cmax + np.log(total) / c.rho)

@@ -36,7 +36,9 @@ search; their gradients come from adjoint sweeps of the same simulation:
       \mathrm{KS}_\rho(c) = c_{\max} + \frac{1}{\rho}\log\sum_{k,j}
       e^{\rho (c_{kj} - c_{\max})} \;\ge\; \max_{k,j} c_{kj},
 
-  which is conservative by at most :math:`\log(\#\text{terms})/\rho`.
+  which is conservative by at most :math:`\log(\#\text{terms})/\rho`. The SQP
+  works on the aggregate; the controller checks the plan it applies against
+  the node values themselves (:func:`~sqpbmpc.mpc.nonlinear_violation`).
   Written for one node, the constraint is called node by node; with
   ``vectorized=True`` it receives all the nodes of a plan in one call.
 """

@@ -73,11 +73,15 @@ exactly before it is returned. Faults on the way are recovered and reported in
    applied (the optimizer's or the held one), simulated from ``x`` at ``t``
    with the step's sensor data (after ``env_filter``; the last accepted data
    if it rejected them): its largest violation is :math:`\max(0, \max_j h_j)`
-   of the problem's own constraint values :math:`h`
-   (:func:`~sqpbmpc.adjoint.nonlinear_constraints`, the measure of
-   :attr:`SQPResult.constraint_violation <sqpbmpc.SQPResult.constraint_violation>`;
-   a path constraint's KS aggregate is conservative, so a plan that meets it
-   meets every node value). If it exceeds the controller's ``constraint_tol``,
+   of the constraints themselves, :math:`h` the terminal components and each
+   path constraint's largest node value
+   (:func:`~sqpbmpc.adjoint.nonlinear_constraints` with ``aggregate=False``).
+   The SQP works on a path constraint's KS aggregate, which exceeds that
+   largest value by at most :math:`\log K/\rho` (``K`` node values): a plan
+   the SQP returns feasible (:attr:`SQPResult.constraint_violation
+   <sqpbmpc.SQPResult.constraint_violation>` within the tolerance) is feasible
+   here, and a plan the aggregate overstates, such as the navigation's stop
+   plan 0.45 to 0.47 m from the sensed surface, is not refused. If it exceeds the controller's ``constraint_tol``,
    the plan is not applied silently: the step reports the fault
    ``"nonlinear-violation"`` and applies (:attr:`MPCStep.safe`, :data:`STEP_SAFE`):
 
@@ -186,12 +190,15 @@ def nonlinear_violation(problem: SwitchedProblem, x, t: float, theta, tau, env: 
     r"""The largest violation of a problem's nonlinear constraints by a plan from state ``x`` at ``t`` with ``env``.
 
     :math:`\max(0, \max_j h_j)` over the values :math:`h` of the problem's
-    :class:`~sqpbmpc.TerminalConstraint` and :class:`~sqpbmpc.PathConstraint`
-    (one KS aggregate per path constraint) along the plan's simulation, by
-    :func:`~sqpbmpc.adjoint.nonlinear_constraints`, the function the SQP
-    uses: the measure of :attr:`SQPResult.constraint_violation
-    <sqpbmpc.SQPResult.constraint_violation>`, and the controller's check of
-    the plan it applies (:attr:`MPCStep.constraint_violation`). The
+    :class:`~sqpbmpc.TerminalConstraint` components and
+    :class:`~sqpbmpc.PathConstraint` node values (each path constraint's
+    largest, :math:`c_{\max}`) along the plan's simulation, by
+    :func:`~sqpbmpc.adjoint.nonlinear_constraints` with ``aggregate=False``:
+    the controller's check of the plan it applies
+    (:attr:`MPCStep.constraint_violation`). At most
+    :attr:`SQPResult.constraint_violation <sqpbmpc.SQPResult.constraint_violation>`
+    of the same plan, which measures the KS aggregates the SQP works on
+    (:math:`c_{\max} \le \mathrm{KS} \le c_{\max} + \log K/\rho`). The
     counterpart of :func:`~sqpbmpc.plan_violation` for the linear constraints.
 
     Parameters
@@ -234,7 +241,7 @@ def _nonlinear_violation(P: SwitchedProblem, x: np.ndarray, t: float, theta, tau
         return math.inf
     z = np.concatenate([np.asarray(th, dtype=float) for th in theta] + [np.asarray(tau, dtype=float) - t])
     try:
-        h, _ = nonlinear_constraints(P.evaluate(x, t, z, env))
+        h, _ = nonlinear_constraints(P.evaluate(x, t, z, env), aggregate=False)
     except SimulationError:
         return math.inf
     return max(0.0, float(h.max())) if h.size else 0.0
@@ -304,8 +311,10 @@ class MPCStep:
     constraint_violation : float
         The largest violation of the nonlinear constraints by the applied
         plan, from the step's state and time against ``env``
-        (:math:`\\max(0, \\max_j h_j)`, as :attr:`SQPResult.constraint_violation
-        <sqpbmpc.SQPResult.constraint_violation>`; ``inf`` for a plan that
+        (:math:`\\max(0, \\max_j h_j)` of the constraints themselves, see
+        :func:`nonlinear_violation`; at most :attr:`SQPResult.constraint_violation
+        <sqpbmpc.SQPResult.constraint_violation>`, which measures the KS
+        aggregates; ``inf`` for a plan that
         cannot be simulated, ``0.0`` without nonlinear constraints). At most
         the controller's ``constraint_tol`` unless ``safe == "none"``.
     """

@@ -108,8 +108,10 @@ class SQPResult:
     z : ndarray or None
         The returned plan as the relative decision vector ``(theta, tau - t0)``.
     constraint_violation : float
-        Largest violation of the nonlinear constraints at the returned plan
-        (linear constraints always hold exactly).
+        Largest violation of the nonlinear constraints at the returned plan, as
+        the SQP sees them (each path constraint's KS aggregate, an upper bound
+        of its largest node value: :func:`~sqpbmpc.adjoint.nonlinear_constraints`);
+        linear constraints always hold exactly.
     """
 
     theta: list

@@ -19,7 +19,7 @@ import math
 import numpy as np
 import pytest
 from sqpbmpc.problems import navigation_problem
-from sqpbmpc.problems.navigation import clearance_constraint
+from sqpbmpc.problems.navigation import clearance_constraint, surface_distance
 
 import sqpbmpc
 from sqpbmpc import (
@@ -95,23 +95,34 @@ def assert_never_silent(ctl: MPCController, step) -> None:
 
 
 # ----------------------------------------------------------------------------- the measure
-def test_the_violation_is_the_sqps_own_measure():
+def test_the_violation_is_the_constraint_itself_which_the_sqps_aggregate_bounds():
     P = wall_problem()
     ctl = MPCController(P, DT)
     st = ctl.step([0.0], 0.0)
     assert st.safe == "" and st.faults == () and st.constraint_violation <= ctl.constraint_tol
-    # The controller's check of a plan is the SQP's: the same function of the same simulation.
+    # The controller checks the constraint at every node; the SQP's KS aggregate bounds it from above.
     v = nonlinear_violation(P, [0.0], 0.0, st.result.theta, st.result.tau)
-    assert v == pytest.approx(st.result.constraint_violation, abs=1e-12)
+    assert v == max(0.0, float(np.max(positions(P, [0.0], 0.0, st.result.theta, st.result.tau)[1:] - WALL)))
+    assert v <= st.result.constraint_violation + 1e-15
     assert st.constraint_violation == v
-    # Full speed for 2 s ends at x = 2, past the wall at 1.5: the KS aggregate is at least the largest node value.
-    assert nonlinear_violation(P, [0.0], 0.0, [np.ones(1)] * 2, [1.0]) >= 2.0 - WALL
-    assert nonlinear_violation(P, [0.0], 0.0, [np.ones(1)] * 2, [1.0], env=3.0) == 0.0  # the wall moved away
+    # Full speed for 2 s ends at x = 2, past the wall at 1.5 by the largest node value; the aggregate says more.
+    full = ([np.ones(1)] * 2, [1.0])
+    assert nonlinear_violation(P, [0.0], 0.0, *full) == pytest.approx(2.0 - WALL, abs=1e-12)
+    ks, _ = nonlinear_constraints(P.evaluate(np.zeros(1), 0.0, np.array([1.0, 1.0, 1.0])))
+    assert ks[0] > 2.0 - WALL
+    assert nonlinear_violation(P, [0.0], 0.0, *full, env=3.0) == 0.0  # the wall moved away
     assert nonlinear_violation(P, [0.0], 0.0, [np.ones(1)], [1.0]) == math.inf  # malformed
     assert nonlinear_violation(P, [0.0], 0.0, [np.full(1, np.nan)] * 2, [1.0]) == math.inf
     with pytest.raises(InvalidArgumentError):
         nonlinear_violation(P, [np.nan], 0.0, [np.ones(1)] * 2, [1.0])
     assert ctl.constraint_tol == ctl.options.constraint_tol == 1e-6  # the SQP's own test by default
+
+
+def test_the_node_maximum_has_no_jacobian():
+    P = wall_problem()
+    ev = P.evaluate(np.zeros(1), 0.0, np.array([0.5, 0.5, 1.0]))
+    with pytest.raises(InvalidArgumentError):
+        nonlinear_constraints(ev, jacobian=True, aggregate=False)
 
 
 # ----------------------------------------------------------------------------- (1) the safe plan
@@ -338,8 +349,12 @@ def test_the_stop_plan_meets_the_clearance_outside_the_margin_and_not_inside():
     ctl = MPCController(P, sc.dt, theta0=sc.theta0, safe_plan=sc.safe_plan)
     # The first obstacle of the forest: a circle of radius 0.6 at (3, 0.3); its surface is 1.0 m away from here.
     far = np.array([3.0 - 1.6, 0.3, 0.0])
+    # 0.46 m from the sensed surface: outside the margin, where the KS aggregate of the 60 equal node values
+    # still exceeds their maximum by log(60) / 200 and calls the plan violated by 0.017.
+    near = np.array([3.0 - 1.06, 0.3, 0.0])
     inside = np.array([3.0 - 0.9, 0.3, 0.0])  # 0.3 m from the surface: inside the 0.45 m margin
-    for x, ok in ((far, True), (inside, False)):
+    assert surface_distance(near, sc.sense(near)) == pytest.approx(0.46)
+    for x, ok in ((far, True), (near, True), (inside, False)):
         scan = sc.sense(x)
         assert len(scan)
         theta, tau = sc.safe_plan(x, 1.0, scan)
