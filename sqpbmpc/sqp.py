@@ -65,8 +65,10 @@ region, below ``tol`` in the scaled infinity norm with the constraints met to
 problem's, with the QP's multipliers); a region that has shrunk below
 ``100 tol`` certifies nothing (there "strictly inside" is the QP's rounding),
 and then the QP of the initial region :math:`\Delta_0` must give that small
-step too. A region that collapses where no such certificate holds stops as
-:attr:`~sqpbmpc.SQPStatus.NO_DESCENT`, not as a success; and as
+step too. A step inside a region wider than that for which the QP promises
+no decrease, the linearization met, is stationary to the QP's accuracy
+(:attr:`~sqpbmpc.SQPStatus.SMALL_STEP`). A region that collapses where no such
+certificate holds stops as :attr:`~sqpbmpc.SQPStatus.NO_DESCENT`, not as a success; and as
 :attr:`~sqpbmpc.SQPStatus.LOCALLY_INFEASIBLE` when the constraints are
 violated and no step inside any region reduces the violation at the largest
 penalty. Every QP solve counts as an iteration (but for the certificate's). Problems without nonlinear
@@ -823,15 +825,22 @@ class _SQPSolver:
                     new, rho, restored = (w_r, ev_r, h_r, self.merit(ev_r, h_r)), 0.5, True
                     cnt.fallbacks.append("restoration")
             if rho < eta:  # rejected: shrink the region around z
+                model_flat = not pred > 0.0 and inside
+                if model_flat and viol <= ctol and delta >= 100.0 * options.tol:
+                    # No model decrease inside a region wider than rounding, the linearization met: the QP
+                    # finds z stationary to its own accuracy.
+                    status = SQPStatus.SMALL_STEP
+                    break
                 delta = 0.25 * max(dn, 1e-3 * delta) if dn > 0.0 else 0.25 * delta
-                if delta * float(np.max(scale, initial=1.0)) <= options.step_tol or not pred > 0.0 and inside:
+                if delta * float(np.max(scale, initial=1.0)) <= options.step_tol or model_flat:
                     # The region collapsed: converged only where a step of the initial region certifies it.
                     if viol > ctol:
                         status = SQPStatus.LOCALLY_INFEASIBLE
                     elif self.certified(z, g, h, Jh):
                         status = SQPStatus.CONVERGED
                     else:
-                        status, note = SQPStatus.NO_DESCENT, "the trust region collapsed at a point that is not stationary"
+                        status = SQPStatus.NO_DESCENT
+                        note = "the trust region collapsed at a point that is not stationary"
                     break
                 continue
             if time.perf_counter() - self.t_start >= options.max_time:

@@ -162,8 +162,8 @@ def _report(rows, figs, quick, qp_solver, wall, casadi: bool | None = None) -> R
                 f"{DEFAULT_MPC_OPTIONS.constraint_tol:g}) it applies the scenario's safe plan if that meets "
                 "them (navigation: stop; `safe plan` counts those steps), else the previous plan, shifted, if it "
                 "does (`previous`), else the least-violating of these, flagged (`violating`); `applied "
-                "violation` is the largest violation of an applied plan, at its nodes. `min sensed distance` is the robot's "
-                "smallest distance, over the steps, to the surface its own scan saw (what the clearance "
+                "violation` is the largest violation of an applied plan, at its nodes. `min sensed distance` "
+                "is the robot's smallest distance, over the steps, to the surface its own scan saw (what the clearance "
                 "constraint constrains); `min clearance` is to the true obstacles. `converged` is the fraction "
                 "of steps whose SQP met a convergence test.")
     R.table(["case", "variant", "closed-loop cost", "vs baseline", "success", "collision", "min clearance (m)",
