@@ -106,6 +106,14 @@ from .result import STATUS_MESSAGES, SQPResult, SQPStatus
 __all__ = ["solve_sqp", "SQPOptimizer"]
 
 _NONE = np.zeros(0)
+#: A QP step strictly inside a trust region at least this many ``tol`` wide certifies a KKT point; in a
+#: narrower one "inside" may be the QP's rounding.
+_CERTAIN = 100.0
+
+
+def _l1_violation(h: np.ndarray) -> float:
+    r""":math:`\|h^+\|_1 = \sum_j \max(0, h_j)`, the violation of :math:`h \le 0` (or of a linearization)."""
+    return float(np.maximum(h, 0.0).sum())
 
 
 @dataclass
@@ -360,9 +368,13 @@ class _SQPSolver:
 
     def merit(self, ev: Evaluation, hv: np.ndarray) -> float:
         r"""The l1 merit function :math:`M = J + \mu \sum_j \max(0, h_j)` (just :math:`J` without constraints)."""
-        return ev.fun + self.mu * float(np.maximum(hv, 0.0).sum()) if hv.size else ev.fun
+        return ev.fun + self.mu * _l1_violation(hv) if hv.size else ev.fun
 
     # ------------------------------------------------------------ feasibility
+    def scaled_norm(self, d: np.ndarray) -> float:
+        """:math:`\\max_j |d_j| / D_j`, the step in units of the variables' scales."""
+        return float(np.max(np.abs(d) / self.scale, initial=0.0))
+
     def project(self, w: np.ndarray, snap_active: bool = False) -> np.ndarray:
         """The exact projection onto the simple constraints (snapping near-active ones if asked)."""
         return self.feasible.project(w, self.snap if snap_active else 0.0)
@@ -466,7 +478,7 @@ class _SQPSolver:
     @staticmethod
     def violation(ev: Evaluation, hv: np.ndarray) -> float:
         r"""The restoration's merit: the total violation :math:`\sum_j \max(0, h_j)` alone."""
-        return float(np.sum(np.maximum(hv, 0.0)))
+        return _l1_violation(hv)
 
     def restoration(self, z: np.ndarray, h: np.ndarray, Jh: np.ndarray):
         """A step on the constraint violation alone, beyond the trust region: the line search's result, or None.
@@ -480,8 +492,8 @@ class _SQPSolver:
         d = self.project(z + step.d) - z
         if self.has_rows and not self.admissible(z + d):
             d = self.pull_back(z, d)
-        v0 = float(np.sum(np.maximum(h, 0.0)))
-        slope = -(v0 - float(np.sum(np.maximum(h + Jh @ d, 0.0))))
+        v0 = _l1_violation(h)
+        slope = -(v0 - _l1_violation(h + Jh @ d))
         if not slope < 0.0:
             return None
         return self.line_search(z, v0, slope, d, self.violation)
@@ -577,7 +589,7 @@ class _SQPSolver:
                 if has_rows and not self.admissible(z + d):
                     d = self.pull_back(z, d)
                 if has_rows:
-                    self.stationarity = float(np.max(np.abs(d) / self.scale, initial=0.0))
+                    self.stationarity = self.scaled_norm(d)
                     if self.stationarity <= options.tol:
                         status = SQPStatus.CONVERGED
                         break
@@ -649,7 +661,7 @@ class _SQPSolver:
         r"""The QP model's decrease of the :math:`\ell_1` merit function along ``d`` (the ratio test's denominator)."""
         assert self.curvature is not None  # set by run
         quad = float(g @ d + 0.5 * d @ (self.curvature.B @ d))
-        return -quad + self.mu * float(np.maximum(h, 0.0).sum() - np.maximum(h + Jh @ d, 0.0).sum())
+        return -quad + self.mu * (_l1_violation(h) - _l1_violation(h + Jh @ d))
 
     def trial(self, z: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, Evaluation, np.ndarray, float] | None:
         """``(point, evaluation, constraint values, merit)`` of ``z + d`` projected, or None if it cannot be used."""
@@ -705,8 +717,8 @@ class _SQPSolver:
         if step is None:
             return False
         d = step[0]
-        return (float(np.max(np.abs(d) / self.scale, initial=0.0)) <= self.options.tol
-                and float(np.maximum(h + Jh @ d, 0.0).sum()) <= self.options.constraint_tol)
+        return (self.scaled_norm(d) <= self.options.tol
+                and _l1_violation(h + Jh @ d) <= self.options.constraint_tol)
 
     def tr_step(self, z: np.ndarray, g: np.ndarray, h: np.ndarray, Jh: np.ndarray, radius: np.ndarray,
                 penalty: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | None:
@@ -740,11 +752,11 @@ class _SQPSolver:
         own remaining violation (an upper bound, which makes the same decisions).
         """
         options = self.options
-        lin0 = float(np.maximum(h, 0.0).sum())
+        lin0 = _l1_violation(h)
         step = self.tr_step(z, g, h, Jh, radius)
         if step is None:
             return None
-        lin = float(np.maximum(h + Jh @ step[0], 0.0).sum())
+        lin = _l1_violation(h + Jh @ step[0])
         if lin <= options.constraint_tol:
             return step, None
         if lin0 > 1e-8 and lin0 - lin >= 0.1 * lin0:
@@ -752,13 +764,13 @@ class _SQPSolver:
             # cannot flag a stationary violation either (lin0 - lin > 1e-9 max(lin0, 1)). No feasibility QP.
             return step, lin
         feasible = self.tr_step(z, np.zeros_like(g), h, Jh, radius, penalty=1.0)
-        best = lin if feasible is None else min(lin, float(np.maximum(h + Jh @ feasible[0], 0.0).sum()))
+        best = lin if feasible is None else min(lin, _l1_violation(h + Jh @ feasible[0]))
         while lin0 - lin < 0.1 * (lin0 - best) and self.mu < options.max_penalty:
             self.mu = min(10.0 * self.mu, options.max_penalty)
             again = self.tr_step(z, g, h, Jh, radius)
             if again is None:
                 break
-            step, lin = again, float(np.maximum(h + Jh @ again[0], 0.0).sum())
+            step, lin = again, _l1_violation(h + Jh @ again[0])
         return step, best
 
     def trust_region(self, z: np.ndarray, ev: Evaluation, h: np.ndarray, Jh: np.ndarray, callback) -> SQPResult:
@@ -789,14 +801,14 @@ class _SQPSolver:
             if mult is not None and mult.size:
                 lam = mult
                 self.mu = min(max(self.mu, 1.5 * float(np.max(lam))), options.max_penalty)
-            dn = float(np.max(np.abs(d) / scale, initial=0.0))
+            dn = self.scaled_norm(d)
             inside = dn < 0.99 * delta
             self.stationarity = dn
             if (inside and dn <= options.tol and viol <= ctol
-                    and (delta >= 100.0 * options.tol or self.certified(z, g, h, Jh))):
+                    and (delta >= _CERTAIN * options.tol or self.certified(z, g, h, Jh))):
                 status = SQPStatus.CONVERGED
                 break
-            lin0 = float(np.maximum(h, 0.0).sum())
+            lin0 = _l1_violation(h)
             if best is not None and lin0 - best <= 1e-9 * max(lin0, 1.0) and viol > ctol:
                 # No step in the region reduces the linearized violation: a stationary point of it, if the
                 # region is the largest; else look farther.
@@ -826,7 +838,7 @@ class _SQPSolver:
                     cnt.fallbacks.append("restoration")
             if rho < eta:  # rejected: shrink the region around z
                 model_flat = not pred > 0.0 and inside
-                if model_flat and viol <= ctol and delta >= 100.0 * options.tol:
+                if model_flat and viol <= ctol and delta >= _CERTAIN * options.tol:
                     # No model decrease inside a region wider than rounding, the linearization met: the QP
                     # finds z stationary to its own accuracy.
                     status = SQPStatus.SMALL_STEP
