@@ -484,7 +484,8 @@ def segment_bound(n_points: int) -> int:
     return 2 * int(n_points)
 
 
-def clearance_constraint(margin: float, join: float = 0.8, rho: float = 200.0) -> symbolic.SymbolicPathConstraint:
+def clearance_constraint(margin: float, join: float = 0.8, rho: float = 200.0,
+                         compiled: bool | None = None) -> symbolic.SymbolicPathConstraint:
     r"""Hard clearance from the sensed obstacle surface along the whole plan.
 
     At every grid node, :math:`c_k = m^2 - \operatorname{dist}(p, \sigma_k)^2 \le 0` for every
@@ -499,8 +500,8 @@ def clearance_constraint(margin: float, join: float = 0.8, rho: float = 200.0) -
 
     and :math:`c = -m^2` at every node when the scan is empty. Written once as a
     SymPy expression (:func:`sqpbmpc.symbolic.path_constraint`): the SQP runs its
-    generated NumPy functions and exact Jacobians, the CasADi baseline its CasADi
-    translation. The squared distance to a segment is continuously
+    generated functions and exact Jacobians (loops compiled by numba), the CasADi
+    baseline its CasADi translation. The squared distance to a segment is continuously
     differentiable, with gradient :math:`2 (p - q)` for the nearest point
     :math:`q = a + s e` (the derivative through :math:`s` vanishes).
 
@@ -512,6 +513,8 @@ def clearance_constraint(margin: float, join: float = 0.8, rho: float = 200.0) -
         Largest spacing of neighbouring hits that are joined into a segment.
     rho : float
         KS sharpness (1/m^2).
+    compiled : bool or None
+        numba-compiled evaluation (see :func:`~sqpbmpc.symbolic.path_constraint`); ``None``: if numba is installed.
 
     Raises
     ------
@@ -522,7 +525,7 @@ def clearance_constraint(margin: float, join: float = 0.8, rho: float = 200.0) -
     join = non_negative_float(join, "clearance_constraint: join", InvalidArgumentError)
     return symbolic.path_constraint(STATE, PARAMS, clearance_expression(margin), row=SEGMENT,
                                     rows=functools.partial(segment_rows, join=join), max_rows=segment_bound,
-                                    empty=-margin**2, rho=rho, name=f"clearance {margin:g} m")
+                                    empty=-margin**2, rho=rho, name=f"clearance {margin:g} m", compiled=compiled)
 
 
 #: The row symbols of a segment :math:`[a, b]`: :math:`(a_x, a_y, b_x, b_y)`.

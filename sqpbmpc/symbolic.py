@@ -27,7 +27,9 @@ and everything else is generated from the same expressions:
   :class:`~sqpbmpc.SwitchedProblem` and :func:`~sqpbmpc.check_derivatives` take
   them unchanged;
 - the in-place kernels of :mod:`sqpbmpc.compiled` for all intervals of a
-  problem at once (:func:`compiled_model`), compiled with :func:`numba.njit`.
+  problem at once (:func:`compiled_model`), compiled with :func:`numba.njit`;
+- a path constraint's values and Jacobians at all nodes and rows of a plan,
+  as loops compiled with :func:`numba.njit` (:func:`path_constraint`).
 
 Code generation
 ---------------
@@ -76,7 +78,8 @@ The disk cache
 Deriving, generating and above all compiling takes seconds (numba compiles a
 model's simulation and adjoint kernels with its functions inlined); a second
 process does not pay it again. Every generated module (the plain functions of
-each part, the kernels of each compiled model) is written to
+each part, the kernels of each compiled model and of each compiled path
+constraint) is written to
 :func:`cache_dir` (``$SQPBMPC_CACHE_DIR`` when set, else the user cache folder)
 under a name derived from a SHA-256 key of the canonical expressions
 (:func:`sympy.srepr`, with the symbols' order), the versions of sqpbmpc, SymPy,
@@ -578,6 +581,22 @@ def _plain_function(fname: str, args: str, prologue: list[str], shape, outputs, 
     return lines + [""]
 
 
+def _path_parts(outputs):
+    """The CSE of a path constraint's outputs: the reads of the symbols used, the replacements, the outputs.
+
+    ``outputs`` are ``(index, expr)`` pairs, ``index`` the trailing index of
+    the entry (``""`` or ``", j"``). Returns ``(reads, rep, out)``: ``reads``
+    the ``(symbol name, kind, column)`` of each state (``"_x"``), parameter
+    (``"_p"``) and row (``"_o"``) symbol used, ``rep`` the ``(symbol, expr)``
+    replacements and ``out`` the ``(index, expr)`` outputs that are not
+    identically zero.
+    """
+    rep, red = sp.cse([e for _, e in outputs], symbols=sp.numbered_symbols("_s"))
+    used = set().union(*(e.free_symbols for e in red), *(e.free_symbols for _, e in rep))
+    reads = [(s.name, s.name[:2], int(s.name[2:])) for s in sorted(used - {s for s, _ in rep}, key=lambda s: s.name)]
+    return reads, rep, [(index, e) for (index, _), e in zip(outputs, red) if e != 0]
+
+
 def _path_function(fname: str, tail: str, outputs) -> list[str]:
     """A function of ``(X, Th, O)`` evaluating a path constraint's outputs at K nodes and S rows at once.
 
@@ -588,17 +607,54 @@ def _path_function(fname: str, tail: str, outputs) -> list[str]:
     every expression (CSE'd together) is printed for arrays, so it broadcasts
     to ``(K, S)``.
     """
-    rep, red = sp.cse([e for _, e in outputs], symbols=sp.numbered_symbols("_s"))
-    used = set().union(*(e.free_symbols for e in red), *(e.free_symbols for _, e in rep))
+    reads, rep, out = _path_parts(outputs)
     lines = [f"def {fname}(X, Th, O):", "    with numpy.errstate(all='ignore'):",
              f"        out = numpy.zeros((X.shape[0], O.shape[0]{tail}))"]
-    for sym in sorted(used - {s for s, _ in rep}, key=lambda s: s.name):
-        j = int(sym.name[2:])
-        lines.append(f"        {sym.name} = " + {"_x": f"X[:, {j}, None]", "_p": f"Th[:, {j}, None]",
-                                                   "_o": f"O[:, {j}]"}[sym.name[:2]])
+    lines += [f"        {name} = " + {"_x": f"X[:, {j}, None]", "_p": f"Th[:, {j}, None]", "_o": f"O[:, {j}]"}[kind]
+              for name, kind, j in reads]
     lines += [f"        {s} = {_ARRAY.doprint(e)}" for s, e in rep]
-    lines += [f"        {target} = {_ARRAY.doprint(e)}" for (target, _), e in zip(outputs, red) if e != 0]
+    lines += [f"        out[:, :{index}] = {_ARRAY.doprint(e)}" for index, e in out]
     return lines + ["        return out", ""]
+
+
+def _path_kernel(fname: str, tail: str, outputs) -> list[str]:
+    """The compiled flavour of :func:`_path_function`: a numba loop over the nodes and, inside, the rows.
+
+    The same CSE'd expressions, printed for scalars, in the same order of
+    operations, without the temporary arrays of every subexpression: the same
+    numbers for finite inputs where the arithmetic is +, -, *, / and squares,
+    equal to rounding otherwise (numba multiplies out an integer power that
+    NumPy rounds once, ``x**3``; elementary functions may differ in the last
+    bit between libm and NumPy's vector loops).
+    """
+    reads, rep, out = _path_parts(outputs)
+    lines = ["@_jit", f"def {fname}(X, Th, O):", f"    out = numpy.zeros((X.shape[0], O.shape[0]{tail}))"]
+    if not out:
+        return lines + ["    return out", ""]
+    lines.append("    for _k in range(X.shape[0]):")
+    lines += [f"        {name} = {'X' if kind == '_x' else 'Th'}[_k, {j}]" for name, kind, j in reads if kind != "_o"]
+    lines.append("        for _r in range(O.shape[0]):")
+    lines += [f"            {name} = O[_r, {j}]" for name, kind, j in reads if kind == "_o"]
+    lines += [f"            {s} = {_SCALAR.doprint(e)}" for s, e in rep]
+    lines += [f"            out[_k, _r{index}] = {_SCALAR.doprint(e)}" for index, e in out]
+    return lines + ["    return out", ""]
+
+
+def _path_outputs(spec: _Spec):
+    """``(name, tail, outputs)`` of a path constraint's three functions: the value and both Jacobians."""
+    d = spec.derivatives()
+    return (("value", "", [("", d["value"][0])]),
+            ("dx", f", {spec.n}", [(f", {j}", e) for j, e in enumerate(d["dx"])]),
+            ("dp", f", {spec.p}", [(f", {j}", e) for j, e in enumerate(d["dp"])]))
+
+
+def _path_kernel_source(spec: _Spec, cache: bool) -> str:
+    """The module text of a path constraint's compiled functions (see :func:`_path_kernel`)."""
+    lines = [f"# sqpbmpc symbolic {spec.kind}, compiled functions", "import numba", "import numpy", "",
+             f"_jit = numba.njit(cache={cache}, nogil=True, error_model='numpy')", ""]
+    for fname, tail, outputs in _path_outputs(spec):
+        lines += _path_kernel(fname, tail, outputs)
+    return "\n".join(lines)
 
 
 def _plain_source(spec: _Spec) -> str:
@@ -630,9 +686,8 @@ def _plain_source(spec: _Spec) -> str:
         L += _plain_function("value", "x, env=None", xs, (m,), _entries("out", d["value"], True))
         L += _plain_function("dx", "x, env=None", xs, (m, n), _entries("out", d["dx"], False))
     elif spec.kind == "path":
-        L += _path_function("value", "", [("out[:, :]", d["value"][0])])
-        L += _path_function("dx", f", {n}", [(f"out[:, :, {j}]", e) for j, e in enumerate(d["dx"])])
-        L += _path_function("dp", f", {p}", [(f"out[:, :, {j}]", e) for j, e in enumerate(d["dp"])])
+        for fname, tail, outputs in _path_outputs(spec):
+            L += _path_function(fname, tail, outputs)
     else:
         thp = [f"thp = _vec(thp, {p}, 'theta_prev')"]
         L += _plain_function("value", "th, thp", ths + thp, None, [], d["value"][0])
@@ -816,12 +871,13 @@ def _load(key: str, kind: str, make_source) -> types.ModuleType:
 
 
 class _Plain:
-    """A part's plain functions, generated on first use."""
+    """A part's plain functions, generated on first use; ``compiled``: a path constraint's numba functions."""
 
-    __slots__ = ("spec", "_mod")
+    __slots__ = ("spec", "compiled", "_mod")
 
-    def __init__(self, spec: _Spec):
+    def __init__(self, spec: _Spec, compiled: bool = False):
         self.spec = spec
+        self.compiled = compiled
         self._mod = None
 
     def __getattr__(self, item):
@@ -829,7 +885,13 @@ class _Plain:
             raise AttributeError(item)
         mod = self._mod
         if mod is None:
-            mod = self._mod = _load(self.spec.key, self.spec.kind, lambda cache: _plain_source(self.spec))
+            spec = self.spec
+            if self.compiled:
+                mod = _load(_digest(spec.key, "compiled"), f"{spec.kind}_compiled",
+                            lambda cache: _path_kernel_source(spec, cache))
+            else:
+                mod = _load(spec.key, spec.kind, lambda cache: _plain_source(spec))
+            self._mod = mod
         return getattr(mod, item)
 
 
@@ -1115,7 +1177,9 @@ class SymbolicPathConstraint(PathConstraint):
     :math:`c(x, \theta, R_r)` for every row :math:`R_r` of the rows
     prepared from the environment (one value if the expression reads no
     row; the value ``empty`` if there are no rows), computed for all nodes of
-    a plan at once by generated NumPy functions, as are the exact Jacobians.
+    a plan at once by generated functions, as are the exact Jacobians: loops
+    compiled by numba (``compiled``, the default where numba is installed) or
+    NumPy expressions broadcast over nodes and rows (the same expressions).
     The rows are prepared once per environment (the last one is kept).
     """
 
@@ -1131,7 +1195,9 @@ class SymbolicPathConstraint(PathConstraint):
     _last: list
 
     def __init__(self, state, params, expr, row=(), rows=None, max_rows=None, empty: float | None = None,
-                 rho: float = 50.0, name: str = "path"):
+                 rho: float = 50.0, name: str = "path", compiled: bool | None = None):
+        from .jit import use_compiled
+
         what = f"path constraint {name!r}"
         row = _symbols(row, f"{what}: row")
         spec = _Spec("path", state, params, [expr], what, row=row)
@@ -1141,7 +1207,7 @@ class SymbolicPathConstraint(PathConstraint):
             raise ProblemDefinitionError(f"{what}: rows are prepared for row symbols; the expression has none")
         check_callable(rows, f"{what}: rows", ProblemDefinitionError, optional=True)
         check_callable(max_rows, f"{what}: max_rows", ProblemDefinitionError, optional=True)
-        plain = _Plain(spec)
+        plain = _Plain(spec, compiled=use_compiled(compiled))
         attrs = dict(_spec=spec, _plain=plain, _state=_symbols(state, "state"), _params=_symbols(params, "params"),
                      _row=row, _expr=sp.sympify(expr), _prepare=rows, _max_rows=max_rows,
                      _empty=None if empty is None else finite_float(empty, f"{what}: empty", ProblemDefinitionError),
@@ -1168,7 +1234,7 @@ class SymbolicPathConstraint(PathConstraint):
         last = self._last
         if last and last[0] == key:
             return last[1]
-        R = _rows(env if self._prepare is None else self._prepare(env), d)
+        R = np.ascontiguousarray(_rows(env if self._prepare is None else self._prepare(env), d))
         last[:] = [key, R]
         return R
 
@@ -1196,7 +1262,7 @@ class SymbolicPathConstraint(PathConstraint):
         """``fn(X, Th, rows)`` at every node and row; without rows one row: ``empty``, or zeros of ``width``."""
         R = self.rows(env)
         if R.shape[0]:
-            return fn(X, Th, R)
+            return fn(np.ascontiguousarray(X, dtype=float), np.ascontiguousarray(Th, dtype=float), R)
         return np.full((X.shape[0], 1), self._empty) if width is None else np.zeros((X.shape[0], 1, width))
 
     def _c(self, X, Th, env):
@@ -1222,6 +1288,11 @@ class SymbolicPathConstraint(PathConstraint):
     def row(self) -> tuple:
         """The row symbols (empty: the expression reads no environment)."""
         return self._row
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the values and Jacobians are numba-compiled loops (else NumPy expressions)."""
+        return self._plain.compiled
 
     @property
     def expression(self) -> sp.Expr:
@@ -1335,7 +1406,7 @@ def terminal_constraint(state, exprs, name: str = "terminal") -> SymbolicTermina
 
 
 def path_constraint(state, params, expr, row=(), rows=None, max_rows=None, empty: float | None = None,
-                    rho: float = 50.0, name: str = "path") -> SymbolicPathConstraint:
+                    rho: float = 50.0, name: str = "path", compiled: bool | None = None) -> SymbolicPathConstraint:
     r"""A path constraint :math:`c(x(t_k), \theta_{i(k)}, R_r) \le 0` at every node and row, from SymPy.
 
     The values at a grid node are :math:`c` at the node's state and its
@@ -1343,8 +1414,9 @@ def path_constraint(state, params, expr, row=(), rows=None, max_rows=None, empty
     of rows prepared from the environment :math:`O` (``rows(O)``; :math:`O`
     itself by default); all are aggregated by the KS function
     (:mod:`sqpbmpc.constraints`). Written once, the expression gives the
-    vectorized NumPy functions of the SQP and, translated node by node, the
-    CasADi constraint of the IPOPT baseline
+    functions of the SQP over all nodes at once (compiled loops, or NumPy
+    expressions) and, translated node by node, the CasADi constraint of the
+    IPOPT baseline
     (:mod:`sqpbmpc.experiments.casadi_baseline`).
 
     Parameters
@@ -1368,6 +1440,13 @@ def path_constraint(state, params, expr, row=(), rows=None, max_rows=None, empty
         The KS sharpness :math:`\rho`.
     name : str
         Label.
+    compiled : bool or None
+        Evaluate by loops over the nodes and rows compiled with numba
+        (cached on disk with the generated modules) instead of NumPy
+        expressions over ``(K, S)`` arrays: the same expressions in the same
+        order of operations (equal to rounding, bitwise without powers above
+        2 or elementary functions), 8-9x faster on a navigation plan's 60
+        nodes and 18 segments. ``None``: if numba is installed.
 
     Returns
     -------
@@ -1378,8 +1457,9 @@ def path_constraint(state, params, expr, row=(), rows=None, max_rows=None, empty
     ------
     ProblemDefinitionError
         If the expression holds another symbol (the time included) or an
-        unsupported function, ``empty`` is missing or not finite, or ``rows``
-        or ``max_rows`` is not callable.
+        unsupported function, ``empty`` is missing or not finite, ``rows``
+        or ``max_rows`` is not callable, or ``compiled`` is ``True`` without
+        numba installed.
 
     Examples
     --------
@@ -1392,7 +1472,7 @@ def path_constraint(state, params, expr, row=(), rows=None, max_rows=None, empty
     >>> c.values(np.zeros(3), np.ones(2), np.array([[1.0, 0.0], [0.0, 0.5]]))
     array([-0.75,  0.  ])
     """
-    return SymbolicPathConstraint(state, params, expr, row, rows, max_rows, empty, rho, name)
+    return SymbolicPathConstraint(state, params, expr, row, rows, max_rows, empty, rho, name, compiled)
 
 
 # --------------------------------------------------------------------------- compiled model

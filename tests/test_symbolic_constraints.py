@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 import sympy as sp
@@ -42,6 +44,47 @@ def test_path_constraint_values_and_jacobians_match_differences(rng):
     np.testing.assert_allclose(c.grad_x(Xn, Th, rows), _fd_rows(lambda A: c.fun(A, Th, rows), Xn), atol=1e-8)
     np.testing.assert_allclose(c.grad_params(Xn, Th, rows), _fd_rows(lambda A: c.fun(Xn, A, rows), Th), atol=1e-8)
     assert c.fun(Xn, Th, np.zeros((0, 2))).tolist() == [[-1.0]] * 7  # no rows: the `empty` value
+
+
+def _mixed(**kw):
+    return symbolic.path_constraint([X, Y, H], [V, W], V**2 * sp.cos(H) - (X - OX) ** 2 - sp.Max(Y - OY, 0) ** 3 + W,
+                                    row=(OX, OY), empty=-1.0, rho=30.0, name="mixed", **kw)
+
+
+@pytest.mark.parametrize("make", [_mixed, lambda **kw: symbolic.path_constraint([X, Y, H], [V, W], X**2 + V * W - 1,
+                                                                                  **kw),
+                                  lambda **kw: clearance_constraint(0.45, **kw)],
+                         ids=["mixed", "no rows", "clearance"])
+def test_compiled_path_constraint_gives_the_plain_numbers(make, rng):
+    """The numba loops and the NumPy expressions, over both sides of every Max and Piecewise.
+
+    The same bits where the arithmetic is +, -, *, / and squares (the clearance); numba multiplies
+    out the cube that NumPy's power rounds once, a last-bit difference.
+    """
+    compiled, plain = make(compiled=True), make(compiled=False)
+    assert compiled.compiled and not plain.compiled
+    width = len(compiled.row)
+    for rows in (0, 1, 9):
+        env = rng.uniform(-1.0, 1.0, (rows, 2))
+        if rows > 1:
+            env[1] = env[0]  # a repeated point: the clearance's zero-length segment (its Piecewise's other branch)
+        Xn = rng.uniform(-1.0, 1.0, (40, 3))
+        Th = rng.uniform(-1.0, 1.0, (40, 2))
+        for name in ("fun", "grad_x", "grad_params"):
+            a = getattr(compiled, name)(Xn[::2], Th[::2], env if width else None)  # strided nodes
+            b = getattr(plain, name)(Xn[::2], Th[::2], env if width else None)
+            assert a.shape == b.shape, name
+            if make is _mixed:
+                np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-15, err_msg=name)
+            else:
+                assert np.array_equal(a, b), name
+
+
+def test_compiled_path_constraint_needs_numba(monkeypatch):
+    monkeypatch.setitem(sys.modules, "numba", None)
+    with pytest.raises(ProblemDefinitionError, match="numba"):
+        _mixed(compiled=True)
+    assert not _mixed(compiled=False).compiled
 
 
 def test_path_constraint_without_rows_has_one_value_per_node(rng):
