@@ -94,7 +94,15 @@ class Layout:
                 f"theta has {len(seq)} parameter vectors; the problem has "
                 f"{self.n_intervals} intervals (N + 1 with N = {self.n_switches})"
             )
-        parts = []
+        try:  # the common case at once: vectors of the right lengths, all finite
+            parts = [np.asarray(th, dtype=float) for th in seq]
+        except (TypeError, ValueError):
+            parts = []
+        if parts and all(a.shape == (p,) for a, p in zip(parts, self.n_params)):
+            flat = np.concatenate(parts)
+            if np.isfinite(flat).all():
+                return flat
+        parts = []  # else the checks that name the offending vector
         for i, (th, p) in enumerate(zip(seq, self.n_params)):
             arr = float_vector(th, f"theta[{i}]", InvalidArgumentError)
             if arr.shape != (p,):

@@ -490,6 +490,7 @@ class MPCController:
         mid = np.where(both, 0.5 * (np.where(both, lb, 0.0) + np.where(both, ub, 0.0)), np.clip(0.0, lb, ub))
         start = mid if theta0 is None else np.clip(problem.validate_theta(theta0), lb, ub)
         self._theta_init = problem.layout.unpack_theta(start)
+        self._cold_plans: dict[tuple, np.ndarray] = {}  # relative cold plans by (slots, min_first_interval)
         if multistart is not None and not isinstance(multistart, MultiStart):
             raise InvalidArgumentError(f"multistart must be a MultiStart, not {type(multistart).__name__}")
         #: The controller's :class:`~sqpbmpc.MultiStart` (a copy of the one given), or ``None``.
@@ -677,12 +678,18 @@ class MPCController:
         return self._initial_plan(self.problem.window(slots), slots, t)
 
     def _initial_plan(self, window: SwitchedProblem, slots: tuple[int, ...], t: float) -> tuple[list, np.ndarray]:
-        """The cold-start plan of ``window``, whose intervals are the problem's intervals ``slots``."""
-        N = window.n_switches
+        """The cold-start plan of ``window``, whose intervals are the problem's intervals ``slots``.
+
+        Relative to ``t`` it depends on the slots and the first-interval minimum only: computed once for each.
+        """
         lay = window.layout
-        s = window.horizon * np.arange(1, N + 1) / (N + 1)
-        z = window.feasible_set(self.min_first_interval).project(
-            np.concatenate([self._theta_init[j] for j in slots] + [s]))
+        key = (slots, self.min_first_interval)
+        z = self._cold_plans.get(key)
+        if z is None:
+            N = window.n_switches
+            s = window.horizon * np.arange(1, N + 1) / (N + 1)
+            z = self._cold_plans[key] = window.feasible_set(self.min_first_interval).project(
+                np.concatenate([self._theta_init[j] for j in slots] + [s]))
         return lay.unpack_theta(z), t + z[lay.n_theta:]
 
     def shifted_plan(self, t: float) -> tuple[list, np.ndarray, np.ndarray | None]:

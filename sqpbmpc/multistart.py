@@ -229,10 +229,13 @@ class MultiStart:
         if self.samples:
             drawn = self._rng.uniform(lo, hi, (self.samples, lay.n_theta))
             s = np.sort(self._rng.uniform(0.0, H, (self.samples, N)), axis=1)
-            out += [("sample", np.concatenate((a, b))) for a, b in zip(drawn, s)]
+            out += [("sample", z) for z in np.hstack((drawn, s))]
+        if not out:
+            return []
         scale = np.concatenate((np.where(hi > lo, hi - lo, 1.0), np.full(N, H if H > 0 else 1.0)))
-        projected = [(kind, feas.project(z)) for kind, z in out]
-        return [(kind, z) for kind, z in projected if np.max(np.abs(z - zw) / scale, initial=0.0) > self.distinct]
+        Z = np.array([feas.project(z) for _, z in out])
+        far = np.max(np.abs(Z - zw) / scale, axis=1, initial=0.0) > self.distinct
+        return [(kind, z) for (kind, _), z, keep in zip(out, Z, far) if keep]
 
     def _cold(self, problem, t0: float) -> np.ndarray:
         """The cold seed ``z``: the bound controller's initial plan, else mid-bounds with even switch times."""
