@@ -13,6 +13,7 @@ and the report is written by the one report writer
 from __future__ import annotations
 
 import dataclasses
+import functools
 import platform
 import time
 from typing import Any, Callable
@@ -109,6 +110,32 @@ def _bench_evaluations(rep: BenchReport, quick: bool) -> None:
         if label.startswith("orbit"):
             rep.figures["gradient_over_cost"] = c["gradient_over_cost"]
     rep.table(["problem", "path", "cost (us)", "gradient (us)", "gradient / cost", "compiled speed-up"], rows)
+    _bench_clearance(rep, quick)
+
+
+def _bench_clearance(rep: BenchReport, quick: bool) -> None:
+    """The hard clearance's values and Jacobian over z at a plan: generated NumPy functions against numba loops."""
+    from sqpbmpc.adjoint import nonlinear_constraints
+    from sqpbmpc.problems import navigation_problem
+    from sqpbmpc.problems.navigation import clearance_constraint
+    from sqpbmpc.timing import _best_per_call
+
+    sc = navigation_problem("forest", 2, x0=(4.0, 0.0, 0.0))
+    x0, th, tau, env = _plan(sc)
+    best, rows = {}, []
+    for compiled in (False, True):
+        P = sc.problem.with_constraints(clearance_constraint(0.45, compiled=compiled))
+        ev = P.evaluate(x0, 0.0, np.concatenate((P.validate_theta(th), P.validate_tau(tau, 0.0))), env)
+        times = [_best_per_call(functools.partial(nonlinear_constraints, ev, jac), 200, 3 if quick else 7)[0]
+                 for jac in (False, True)]
+        best[compiled] = times
+        rows.append(["compiled (numba loops)" if compiled else "plain (NumPy expressions)",
+                     fmt(times[0], ".0f", scale=1e6), fmt(times[1], ".0f", scale=1e6)])
+    rep.figures["clearance_compiled_speedup"] = best[False][1] / best[True][1]
+    rows[1].append(fmt(rep.figures["clearance_compiled_speedup"], ".1f") + "x")
+    rows[0].append("-")
+    rep.table([f"hard clearance 0.45 m, navigation forest N=2 ({len(sc.sense(x0[:3]))} scan points)",
+               "values (us)", "values + Jacobian (us)", "compiled speed-up"], rows)
 
 
 #: A fresh process builds the orbit controller (compiling or loading its kernels) and runs 2 s of closed loop.
