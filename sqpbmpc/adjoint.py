@@ -372,7 +372,7 @@ def nonlinear_constraints(evaluation, jacobian: bool = False,
             src[1:] = np.matmul(w[:, None, :], Jx)[:, 0, :]
             gth_direct = np.zeros(lay.n_theta)
             for i, Jpi in enumerate(Jp):
-                if lay.n_params[i]:
+                if lay.n_params[i] and Jpi.any():  # (a constraint of the state alone has none)
                     gth_direct[off[i]:off[i + 1]] = np.matmul(w[iv == i][:, None, :], Jpi)[:, 0, :].sum(axis=0)
             _, gth, gdur = backward(sweep, np.zeros(n), 0.0, src)
             rows.append(np.concatenate((gth + gth_direct, gdur[:-1] - gdur[1:])))
