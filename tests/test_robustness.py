@@ -15,7 +15,7 @@ from sqpbmpc.cli import main
 from sqpbmpc.experiments import robustness as rb
 from sqpbmpc.experiments.cases import ENV_NAMES, Case
 from sqpbmpc.experiments.results import read_results
-from sqpbmpc.experiments.runner import failure_row
+from sqpbmpc.experiments.runner import failure_row, step_log_path
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -255,6 +255,12 @@ def test_a_tiny_run_writes_its_files_and_resumes(tmp_path):
     assert (again.ran, again.skipped) == (0, 4)
     assert {r.key: r.closed_loop_cost for r in again.rows} == {k: r.closed_loop_cost for k, r in first.items()}
     assert [s.step_median_s for s in again.stats] == [s.step_median_s for s in res.stats]  # from the step logs
+    # A results table without its step logs (logs/ is not committed): those runs are run again, not reported empty.
+    lost = step_log_path(tmp_path, res.rows[0])
+    lost.unlink()
+    again = rb.run_robustness(tmp_path, **kw)
+    assert (again.ran, again.skipped) == (1, 3) and lost.is_file()
+    assert all(s.steps == 2 * 5 for s in again.stats)  # every run's steps pooled again
     more = rb.run_robustness(tmp_path, **{**kw, "starts": 3})
     assert (more.ran, more.skipped) == (2, 4) and len(read_results(tmp_path / "results.csv")) == 6
     forced = rb.run_robustness(tmp_path, **kw, force=True)

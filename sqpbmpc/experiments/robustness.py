@@ -17,7 +17,8 @@ The runs go through the one runner
 found there is not run again (``force`` starts over), a run that raised is a
 ``failed`` row. The step logs (``logs/``) hold every step's state and time;
 the statistics (:func:`robustness_statistics`) and the figure are made from
-them and the rows, so that a resumed run reports what a fresh one would.
+them and the rows, so that a resumed run reports what a fresh one would (a
+finished run whose step log is missing is run again).
 ``report.md`` gives, per environment and configuration, the median, p90,
 worst and best closed-loop cost over the starts, successes, collisions and
 the median and p90 MPC step time (pooled over the steps of every run), the
@@ -644,7 +645,8 @@ def run_robustness(out="robustness", quick: bool = False, starts: int | None = N
     if outdir.exists() and not outdir.is_dir():
         raise InvalidArgumentError(f"output path {outdir} exists and is not a folder")
     outdir.mkdir(parents=True, exist_ok=True)
-    sweep = run_cases(cases, outdir / "results.csv", force=force, jobs=jobs, step_logs=outdir, echo=echo)
+    sweep = run_cases(cases, outdir / "results.csv", force=force, jobs=jobs, step_logs=outdir,
+                      require_step_logs=True, echo=echo)
     n = (3 if quick else 8) if starts is None else starts
     command = "sqpbmpc experiment robustness" + (" --quick" if quick else "") + (f" --jobs {jobs}" if jobs > 1
                                                                                else "")

@@ -488,7 +488,8 @@ class Sweep:
 
 def run_cases(cases: Sequence[Case], results_path=None, *, force: bool = False, retry_failed: bool = False,
               jobs: int = 1, dask_scheduler: str | None = None, keep_logs: bool = False, step_logs=None,
-              echo: Callable[[str], None] = print, on_result: Callable[[ResultRow], None] | None = None) -> Sweep:
+              require_step_logs: bool = False, echo: Callable[[str], None] = print,
+              on_result: Callable[[ResultRow], None] | None = None) -> Sweep:
     """Run cases through an executor, resuming and recording every outcome.
 
     Parameters
@@ -511,6 +512,9 @@ def run_cases(cases: Sequence[Case], results_path=None, *, force: bool = False, 
         Keep every case's closed-loop log in :attr:`Sweep.results` (for figures).
     step_logs : path, optional
         Write each finished case's step log under this folder (:func:`step_log_path`).
+    require_step_logs : bool
+        The report is made from the step logs: a finished row whose step log is missing (a
+        results table kept without its ``logs/``) is run again instead of resumed.
     echo : callable
         Where progress lines go.
     on_result : callable, optional
@@ -534,10 +538,13 @@ def run_cases(cases: Sequence[Case], results_path=None, *, force: bool = False, 
     rows: dict = {}
     if path is not None and path.exists() and not force:
         rows = {r.key: r for r in read_results(path)}
-    todo = [c for c in cases if c.key not in rows or (retry_failed and not rows[c.key].ok)]
+    unlogged = {c.key for c in cases if require_step_logs and step_logs is not None and c.key in rows
+                and rows[c.key].ok and not step_log_path(step_logs, c).is_file()}
+    todo = [c for c in cases if c.key not in rows or (retry_failed and not rows[c.key].ok) or c.key in unlogged]
     skipped = len(cases) - len(todo)
-    if skipped:
-        echo(f"resuming {path}: {skipped} of {len(cases)} runs already finished")
+    if skipped or unlogged:
+        echo(f"resuming {path}: {skipped} of {len(cases)} runs already finished"
+             + (f"; {len(unlogged)} finished runs without their step logs are run again" if unlogged else ""))
     order = {k: i for i, k in enumerate(keys)}
     done: dict = {}
     tic = time.perf_counter()
