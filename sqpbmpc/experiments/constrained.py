@@ -6,7 +6,7 @@ adds constraints to the same problem
 loop, one :class:`~sqpbmpc.experiments.cases.Case` each, through the one
 runner into the one results table (``results.csv``; ``results.json`` holds
 the same rows); the report compares closed-loop cost (against the
-baseline: ``cost_vs_baseline``), success, collisions, clearance, constraint
+baseline: ``cost_vs_baseline``; the median step time too), success, collisions, clearance, constraint
 violation (left by the SQP, and of the applied plans), the steps that applied
 a fallback in place of a plan violating the nonlinear constraints (the
 scenario's safe plan, the previous plan, or a flagged violating plan when
@@ -34,12 +34,13 @@ from .io import atomic_savefig, atomic_write_json, prepare_output_dir
 from .report import Report, fmt
 from .runner import run_cases
 from .variants import (
+    BASELINE,
     CLEARANCE_MARGIN,
     Variant,  # noqa: F401 (re-exported: the variants were defined here)
     variants,
 )
 
-__all__ = ["constrained_cases", "run_constrained", "COLUMNS"]
+__all__ = ["constrained_cases", "run_constrained", "step_vs_baseline", "COLUMNS"]
 
 #: The columns of ``results.csv`` that the report shows.
 COLUMNS = ("problem", "env", "switches", "variant", "method", "closed_loop_cost", "cost_vs_baseline", "task_success",
@@ -140,6 +141,16 @@ def _figures(outdir: Path, results) -> list[str]:
     return names
 
 
+def step_vs_baseline(rows) -> dict:
+    """Each finished row's median step time over that of the baseline variant of its closed loop, by ``row.key``.
+
+    ``nan`` where the closed loop has no finished baseline run.
+    """
+    base = {r.loop_key: r.step_time_median_s for r in rows if r.ok and r.variant == BASELINE}
+    return {r.key: (r.step_time_median_s / base[r.loop_key] if r.ok and base.get(r.loop_key, 0.0) > 0.0
+                    else float("nan")) for r in rows}
+
+
 def _report(rows, figs, quick, qp_solver, wall, casadi: bool | None = None) -> Report:
     R = Report("Constrained variants")
     failed = [r for r in rows if not r.ok]
@@ -165,18 +176,28 @@ def _report(rows, figs, quick, qp_solver, wall, casadi: bool | None = None) -> R
                 "violation` is the largest violation of an applied plan, at its nodes. `min sensed distance` "
                 "is the robot's smallest distance, over the steps, to the surface its own scan saw (what the clearance "
                 "constraint constrains); `min clearance` is to the true obstacles. `converged` is the fraction "
-                "of steps whose SQP met a convergence test.")
+                "of steps whose SQP met a convergence test; `step vs baseline` is the median step time over "
+                "that of the baseline variant of the same closed loop, measured in this run.")
+    steps = step_vs_baseline(rows)
     R.table(["case", "variant", "closed-loop cost", "vs baseline", "success", "collision", "min clearance (m)",
              "min sensed distance (m)", "SQP violation", "applied violation", "safe plan", "previous",
              "violating", "max plan violation", "median iters", "total iters", "converged", "median step (ms)",
-             "p90 step (ms)"],
+             "p90 step (ms)", "step vs baseline"],
             ([f"{r.problem} {r.env} N={r.switches}".replace("  ", " "), r.variant,
               fmt(r.closed_loop_cost, ".3f") if r.ok else "**failed**", fmt(r.cost_vs_baseline, ".3f"),
               r.task_success, r.collision, fmt(r.min_clearance_m, ".3f"), fmt(r.min_sensed_distance_m, ".3f"),
               fmt(r.max_optimizer_violation, ".2e"), fmt(r.max_nonlinear_violation, ".2e"), r.safe_plan_steps,
               r.previous_plan_steps, r.violating_steps, fmt(r.max_plan_violation, ".1e"),
               fmt(r.iterations_median, ".0f"), r.iterations_total, fmt(r.converged_fraction, ".0%"),
-              fmt(1e3 * r.step_time_median_s, ".1f"), fmt(1e3 * r.step_time_p90_s, ".1f")] for r in rows))
+              fmt(1e3 * r.step_time_median_s, ".1f"), fmt(1e3 * r.step_time_p90_s, ".1f"),
+              fmt(steps[r.key], ".2f") + "x"] for r in rows))
+    hard = [r for r in rows if r.ok and r.variant in {v.name for p in ("orbit", "navigation") for v in variants(p)
+                                                      if v.nonlinear}]
+    if hard:
+        ratios = [steps[r.key] for r in hard if np.isfinite(steps[r.key])]
+        R.paragraph("Median step with nonlinear constraints against the unconstrained baseline's: "
+                    + ", ".join(f"{r.env or r.problem} {r.variant} {fmt(steps[r.key], '.2f')}x" for r in hard)
+                    + (f" (at most {fmt(max(ratios), '.2f')}x)." if ratios else "."))
     for vname in ("clearance + cost", "clearance only"):
         clr = [r for r in rows if r.variant == vname and r.ok]
         if not clr:
