@@ -129,6 +129,18 @@ class MultiStart:
         For negative counts, a negative or non-finite hysteresis, or a
         ``mirror``/``optimizer`` that is not callable.
 
+    Notes
+    -----
+    Where the cost goes, measured on the navigation problem over the 24
+    closed loops of the route-robustness starts (8 per environment): a seed
+    is refined in 25 to 39 % of the steps, and adopted in 30 of them, every
+    one within the first 2.5 s of its run, while the route is decided; the
+    other refinements mostly end on the warm plan's cost. The median step,
+    1.8x to 2.2x the warm-started one, is set by the screening and by how
+    many steps refine, not by how long a refinement takes: stopping the
+    refinements that trail the warm plan after 10 iterations cut 27 % of
+    their iterations and left the median step where it was.
+
     Examples
     --------
     >>> import sqpbmpc
