@@ -6,7 +6,8 @@ adds constraints to the same problem
 loop, one :class:`~sqpbmpc.experiments.cases.Case` each, through the one
 runner into the one results table (``results.csv``; ``results.json`` holds
 the same rows); the report compares closed-loop cost (against the
-baseline: ``cost_vs_baseline``; the median step time too), success, collisions, clearance, constraint
+baseline: ``cost_vs_baseline``), the median step time (against the
+baseline's: :func:`step_vs_baseline`), success, collisions, clearance, constraint
 violation (left by the SQP, and of the applied plans), the steps that applied
 a fallback in place of a plan violating the nonlinear constraints (the
 scenario's safe plan, the previous plan, or a flagged violating plan when
