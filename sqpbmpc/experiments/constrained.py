@@ -192,8 +192,8 @@ def _report(rows, figs, quick, qp_solver, wall, casadi: bool | None = None) -> R
               fmt(r.iterations_median, ".0f"), r.iterations_total, fmt(r.converged_fraction, ".0%"),
               fmt(1e3 * r.step_time_median_s, ".1f"), fmt(1e3 * r.step_time_p90_s, ".1f"),
               fmt(steps[r.key], ".2f") + "x"] for r in rows))
-    hard = [r for r in rows if r.ok and r.variant in {v.name for p in ("orbit", "navigation") for v in variants(p)
-                                                      if v.nonlinear}]
+    nonlinear = {v.name for p in ("orbit", "navigation") for v in variants(p) if v.nonlinear}
+    hard = [r for r in rows if r.ok and r.variant in nonlinear]
     if hard:
         ratios = [steps[r.key] for r in hard if np.isfinite(steps[r.key])]
         R.paragraph("Median step with nonlinear constraints against the unconstrained baseline's: "

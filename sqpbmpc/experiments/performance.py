@@ -134,7 +134,7 @@ def _bench_clearance(rep: BenchReport, quick: bool) -> None:
     rep.figures["clearance_compiled_speedup"] = best[False][1] / best[True][1]
     rows[1].append(fmt(rep.figures["clearance_compiled_speedup"], ".1f") + "x")
     rows[0].append("-")
-    rep.table([f"hard clearance 0.45 m, navigation forest N=2 ({len(sc.sense(x0[:3]))} scan points)",
+    rep.table([f"hard clearance 0.45 m, navigation forest N=2 ({len(env)} scan points)",
                "values (us)", "values + Jacobian (us)", "compiled speed-up"], rows)
 
 
