@@ -81,20 +81,44 @@ class Evaluation:
                           time.perf_counter() - t_back, self.sweep)
 
 
+def _switch_sum(problem, thetas) -> float:
+    """:math:`\\sum_i \\Phi_i(\\theta_{i+1}, \\theta_i)` of one plan (``thetas``: one array per interval)."""
+    return sum(float(c.fun(thetas[i + 1], thetas[i])) for i, c in enumerate(problem.switch_costs))
+
+
 def end_costs(problem, thetas, x_end: np.ndarray, env: Any, t0: float) -> tuple[float, float]:
     r"""The switch costs :math:`\sum_i \Phi_i(\theta_{i+1}, \theta_i)` and the terminal cost :math:`\Psi`.
 
     :math:`\Psi` is evaluated at the plan's final state :math:`x(t_0 + \Delta)`.
 
     A terminal cost that is ``time_dependent`` gets the end of the horizon,
-    :math:`t_0 + \Delta`. Shared by :func:`evaluate` and
-    :meth:`~sqpbmpc.SwitchedProblem.costs`.
+    :math:`t_0 + \Delta`. Used by :func:`evaluate`; :func:`end_costs_rows` is
+    the same for many plans.
     """
-    phi = sum(float(c.fun(thetas[i + 1], thetas[i])) for i, c in enumerate(problem.switch_costs))
+    phi = _switch_sum(problem, thetas)
     terminal = problem.terminal_cost
     if getattr(terminal, "time_dependent", False):
         return phi, float(terminal.fun(x_end, env, t0 + problem.horizon))
     return phi, float(terminal.fun(x_end, env))
+
+
+def end_costs_rows(problem, Theta: np.ndarray, X_end: np.ndarray, env: Any, t0: float) -> tuple:
+    r""":func:`end_costs` of many plans at once: row ``b`` of ``Theta`` (packed parameters) and of ``X_end``.
+
+    Returns the switch-cost sums (``0`` without switch costs) and the terminal
+    costs, each row's numbers exactly those of :func:`end_costs`; the terminal
+    costs come from one :meth:`TerminalCost.values <sqpbmpc.TerminalCost.values>` call.
+    Used by :meth:`SwitchedProblem.costs <sqpbmpc.SwitchedProblem.costs>`.
+    """
+    terminal = problem.terminal_cost
+    timed = getattr(terminal, "time_dependent", False)
+    psi = terminal.values(X_end, env, t0 + problem.horizon if timed else 0.0)
+    if not problem.switch_costs:
+        return 0, psi
+    off = problem.layout.offsets
+    n = len(off) - 1
+    phi = np.array([_switch_sum(problem, [th[off[i] : off[i + 1]] for i in range(n)]) for th in Theta], dtype=float)
+    return phi, psi
 
 
 def evaluate(problem, x0: np.ndarray, t0: float, z: np.ndarray, env: Any = None,

@@ -26,7 +26,7 @@ from .adjoint import Gradient
 from .compiled import CompiledModel, PythonModel, _in_place_adapters, _timed_adapters, check_model
 from .constraints import ConstraintSet, compile_constraints
 from .derivatives import fd_gradient, fd_jacobian
-from .evaluation import Evaluation, end_costs, evaluate
+from .evaluation import Evaluation, end_costs_rows, evaluate
 from .exceptions import InvalidArgumentError, ProblemDefinitionError
 from .feasible import FeasibleSet
 from .jit import JIT_OPTIONS, require_numba
@@ -327,6 +327,14 @@ class TerminalCost:
     def time_dependent(self) -> bool:
         """Whether the cost takes the absolute time, ``Psi(x, env, t)``."""
         return self._time
+
+    def values(self, X, env, t: float = 0.0) -> np.ndarray:
+        """:math:`\\Psi` at every row of ``X`` (``t``: the time a time-dependent cost is evaluated at), as floats.
+
+        Row ``b`` gets ``float(fun(X[b], env))`` exactly; subclasses may evaluate all rows at once.
+        """
+        ts = (t,) if self._time else ()
+        return np.array([float(self.fun(x, env, *ts)) for x in X], dtype=float).reshape(len(X))
 
     def grad_x(self, x, env, t: float = 0.0):
         """:math:`\\partial \\Psi/\\partial x`, supplied or by central differences."""
@@ -1062,7 +1070,8 @@ class SwitchedProblem:
         sweeps of all plans run in one compiled call
         (:func:`~sqpbmpc.simulate.rk4_forward_batch`) when the problem has a
         compiled model and ``env`` suits it, else one by one on the plain path;
-        the switch and terminal costs are evaluated from the Python objects.
+        the switch costs come from the Python objects and the terminal costs from one
+        :meth:`TerminalCost.values` call for all plans.
 
         Parameters
         ----------
@@ -1097,11 +1106,11 @@ class SwitchedProblem:
             lint, x_end, bad = self._python_model.forward_batch(x0, durs, self._K, Z[:, : lay.n_theta], off, env,
                                                                 starts)
         out = np.full(Z.shape[0], np.inf)
-        for b in np.nonzero(bad < 0)[0]:
-            th = [Z[b, off[i] : off[i + 1]] for i in range(lay.n_intervals)]
-            phi, psi = end_costs(self, th, x_end[b], env, t0)
-            J = float(lint[b].sum() + phi + psi)
-            out[b] = J if np.isfinite(J) else np.inf
+        ok = np.nonzero(bad < 0)[0]
+        if ok.size:
+            phi, psi = end_costs_rows(self, Z[ok, : lay.n_theta], x_end[ok], env, t0)
+            J = lint[ok].sum(axis=1) + phi + psi
+            out[ok] = np.where(np.isfinite(J), J, np.inf)
         return out
 
     def _prepare(self, x0, t0, theta, tau) -> tuple[np.ndarray, float, np.ndarray]:

@@ -155,7 +155,7 @@ __all__ = [
 t = sp.Symbol("t", real=True)
 
 #: Version of the generated code's layout; part of every cache key.
-_CODEGEN_VERSION = 4
+_CODEGEN_VERSION = 5
 
 
 def _canonical(prefix: str, count: int) -> list[sp.Symbol]:
@@ -581,6 +581,23 @@ def _plain_function(fname: str, args: str, prologue: list[str], shape, outputs, 
     return lines + [""]
 
 
+def _plain_rows_function(fname: str, args: str, prologue: list[str], ret) -> list[str]:
+    """A plain NumPy function returning the float ``ret`` of every row ``x`` of ``X``, as one array.
+
+    The body is :func:`_plain_function`'s, run once per row under one
+    ``numpy.errstate``: row ``b`` gets exactly the number that the one-point
+    function gives for ``X[b]`` (the same scalar operations in the same order).
+    """
+    body = ["        " + b for b in _body([], ret, scalar=False)]
+    last = body[-1].strip()
+    assert last.startswith("return float(") and last.endswith(")")
+    body[-1] = f"            out[_b] = {last[len('return float('):-1]}"
+    lines = [f"def {fname}({args}):"] + ["    " + p for p in prologue]
+    lines += ["    out = numpy.empty(X.shape[0])", "    with numpy.errstate(all='ignore'):",
+              "        for _b in range(X.shape[0]):", "            x = X[_b]"]
+    return lines + body[:-1] + [body[-1], "    return out", ""]
+
+
 def _path_parts(outputs):
     """The CSE of a path constraint's outputs: the reads of the symbols used, the replacements, the outputs.
 
@@ -662,7 +679,7 @@ def _plain_source(spec: _Spec) -> str:
     d = spec.derivatives()
     n, p = spec.n, spec.p
     head = [f"# sqpbmpc symbolic {spec.kind}, plain functions", "import numpy",
-            "from sqpbmpc.symbolic import _vec, _rows", ""]
+            "from sqpbmpc.symbolic import _vec, _mat, _rows", ""]
     xs = [f"x = _vec(x, {n}, 'x')"]
     ths = [f"th = _vec(th, {p}, 'theta')"]
     envs = [f"env = _rows(env, {spec.width})"] if spec.width else []
@@ -681,6 +698,8 @@ def _plain_source(spec: _Spec) -> str:
     elif spec.kind == "terminal":
         L += _plain_function("value", "x, env=None, t=0.0", xs + envs, None, [], d["value"][0])
         L += _plain_function("dx", "x, env=None, t=0.0", xs + envs, (n,), _entries("out", d["dx"], True))
+        L += _plain_rows_function("value_rows", "X, env=None, t=0.0", [f"X = _mat(X, {n}, 'X')"] + envs,
+                                  d["value"][0])
     elif spec.kind == "terminal_constraint":
         m = len(spec.exprs)
         L += _plain_function("value", "x, env=None", xs, (m,), _entries("out", d["value"], True))
@@ -701,6 +720,14 @@ def _vec(a, size: int, what: str) -> np.ndarray:
     out = np.asarray(a, dtype=float)
     if out.shape != (size,):
         raise InvalidArgumentError(f"{what} has shape {out.shape}; the symbolic model expects ({size},)")
+    return out
+
+
+def _mat(a, size: int, what: str) -> np.ndarray:
+    """``a`` as a float array of rows of length ``size`` (used by the generated plain functions)."""
+    out = np.asarray(a, dtype=float)
+    if out.ndim != 2 or out.shape[1] != size:
+        raise InvalidArgumentError(f"{what} has shape {out.shape}; the symbolic model expects (B, {size})")
     return out
 
 
@@ -1062,6 +1089,10 @@ class SymbolicTerminalCost(TerminalCost):
     def grad_x(self, x, env=None, t: float = 0.0) -> np.ndarray:
         """:math:`\\partial \\Psi/\\partial x`, exact (at the end of the horizon ``t`` when it holds the time)."""
         return self._plain.dx(x, env, t)
+
+    def values(self, X, env=None, t: float = 0.0) -> np.ndarray:
+        """:math:`\\Psi` at every row of ``X``, in one call: row ``b`` exactly as ``fun(X[b], env, t)``."""
+        return self._plain.value_rows(X, env, t)
 
     @property
     def time_dependent(self) -> bool:

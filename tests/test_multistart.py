@@ -35,6 +35,19 @@ def test_batched_costs_are_the_costs_of_evaluate(compiled):
     np.testing.assert_array_equal(P.costs(orbit.x0, 0.0, Z), [P.evaluate(orbit.x0, 0.0, z).fun for z in Z])
 
 
+def test_batched_costs_with_switch_costs_and_a_time_dependent_terminal_cost():
+    """The switch costs and the terminal cost at t0 + horizon enter each plan's batched cost as in evaluate."""
+    P = sqpbmpc.SwitchedProblem([sqpbmpc.Behavior(lambda x, th: th[0] - x, 1)] * 3,
+                                lambda x, th, env: float(x @ x), sqpbmpc.TerminalCost(
+                                    lambda x, env, t: float(np.sin(t) * x[0] ** 2), time_dependent=True),
+                                horizon=2.0, params_lower=[-1.0], params_upper=[1.0], steps_per_interval=4,
+                                switch_cost=lambda a, b: float((a[0] - b[0]) ** 2), compiled=False)
+    Z = _plans(P, np.random.default_rng(9), 6, first=0.0)
+    J = P.costs(np.array([0.3]), 0.7, Z)
+    np.testing.assert_array_equal(J, [P.evaluate(np.array([0.3]), 0.7, z).fun for z in Z])
+    assert len(set(J.tolist())) == len(J)
+
+
 def test_a_plan_that_cannot_be_simulated_costs_inf_and_bad_shapes_are_errors():
     P = sqpbmpc.SwitchedProblem([sqpbmpc.Behavior(lambda x, th: th[0] * x * x, 1)] * 2,
                                 lambda x, th, env: 0.0, lambda x, env: float(x @ x), horizon=2.0,

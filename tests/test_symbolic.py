@@ -116,6 +116,20 @@ def test_terminal_and_switch_costs_are_exact(rng):
         assert len(checks) == 2 and all(c.ok(1e-8) for c in checks)
 
 
+def test_terminal_values_of_many_states_are_the_one_state_values(rng):
+    """``values`` runs the generated one-state arithmetic per row: the same numbers, to the last bit."""
+    phi = symbolic.terminal_cost(STATE, 10 * (x - 5) ** 2 + sp.cos(h) * y ** 3
+                                 + symbolic.env_sum((ox, oy), 1 / (1 + (x - ox) ** 2 + (y - oy) ** 2)))
+    timed = symbolic.terminal_cost(STATE, 10 * (x - 5) ** 2 + (y - sp.sin(symbolic.t)) ** 2)
+    X = rng.uniform(-20.0, 20.0, (400, 3))
+    for env in (None, np.zeros((0, 2)), rng.uniform(-3.0, 3.0, (7, 2))):
+        np.testing.assert_array_equal(phi.values(X, env), [phi.fun(xx, env) for xx in X])
+    np.testing.assert_array_equal(timed.values(X, None, 2.5), [timed.fun(xx, None, 2.5) for xx in X])
+    assert phi.values(np.zeros((0, 3)), None).shape == (0,)
+    with pytest.raises(sqpbmpc.InvalidArgumentError, match=r"expects \(B, 3\)"):
+        phi.values(np.zeros(3), None)
+
+
 def test_same_model_in_other_symbols_is_one_model():
     a, b, c, s, o = sp.symbols("a b c s o")
     other = symbolic.behavior([a, b, c], [s, o], [s * sp.cos(c), s * sp.sin(c), o], name="arc")
