@@ -26,9 +26,11 @@ whatever the backend's tolerance.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import sys
+import threading
 import time
 import warnings
 import weakref
@@ -41,6 +43,7 @@ import scipy.sparse as sp
 
 from .exceptions import InvalidArgumentError, UnknownSolverError
 from .feasible import FeasibleSet
+from .jit import small_kernel
 
 __all__ = [
     "QPSubproblem",
@@ -50,6 +53,7 @@ __all__ = [
     "TIME_LIMIT_OPTION",
     "tolerance_options",
     "resolve_backend",
+    "quiet_backends",
 ]
 
 QPBackend = Callable[[qpsolvers.Problem], qpsolvers.Solution]
@@ -122,6 +126,71 @@ _QUIET: dict[str, dict] = {
 _BACKEND_WARNINGS: tuple[dict, ...] = (
     {"category": UserWarning, "module": r"qpsolvers(\.|$)"},
 )
+
+_NO_RADIUS = np.zeros(0)
+_QUIET_STATE = threading.local()  # depth of quiet_backends() contexts entered by this thread
+
+
+@contextlib.contextmanager
+def quiet_backends():
+    """A context in which the backends' recoverable warnings (:data:`_BACKEND_WARNINGS`) are filtered out.
+
+    :meth:`QPSubproblem.solve` enters it for each backend call unless the
+    calling thread is already inside one: :func:`~sqpbmpc.solve_sqp` enters it
+    once for the whole solve, which spares every QP the cost of saving and
+    restoring the warning filters. Re-entrant; the filters are
+    :func:`warnings.catch_warnings`'s, process-wide as always.
+    """
+    depth = getattr(_QUIET_STATE, "depth", 0)
+    with warnings.catch_warnings():
+        for spec in _BACKEND_WARNINGS:
+            warnings.filterwarnings("ignore", **spec)
+        _QUIET_STATE.depth = depth + 1
+        try:
+            yield
+        finally:
+            _QUIET_STATE.depth = depth
+
+
+@small_kernel
+def _step_bounds(z, dlb, dub, max_step, radius):
+    r"""The step's bounds :math:`\max(\ell - z, -d_{\max}) \le d \le \min(u - z, d_{\max})`, through 0.
+
+    Clipped to :math:`\pm` ``radius`` (one entry per variable) unless it is empty. Written with the
+    comparisons of :func:`numpy.maximum` and :func:`numpy.minimum` (the second operand on ties, so signed zeros
+    come out as NumPy's).
+    """
+    n = z.shape[0]
+    lo = np.empty(n)
+    hi = np.empty(n)
+    clip = radius.shape[0] > 0
+    for j in range(n):
+        a = dlb[j] - z[j]
+        a = a if a > -max_step else -max_step
+        a = a if a < 0.0 else 0.0
+        b = dub[j] - z[j]
+        b = b if b < max_step else max_step
+        b = b if b > 0.0 else 0.0
+        if clip:
+            a = a if a > -radius[j] else -radius[j]
+            b = b if b < radius[j] else radius[j]
+        lo[j] = a
+        hi[j] = b
+    return lo, hi
+
+
+@small_kernel
+def _box_violation(lo, hi, x):
+    r""":math:`\max(0, \max_j (lo_j - x_j), \max_j (x_j - hi_j))` over the first ``lo.size`` entries of ``x``."""
+    v = 0.0
+    for j in range(lo.shape[0]):
+        d = lo[j] - x[j]
+        if d > v:
+            v = d
+        d = x[j] - hi[j]
+        if d > v:
+            v = d
+    return v
 
 
 def tolerance_options(solver: str, tol: float | None) -> dict:
@@ -325,10 +394,7 @@ class QPSubproblem:
             G = np.vstack((G, Gn))
             parts.append(-np.asarray(h_nl, dtype=float))
         h = (parts[0] if len(parts) == 1 else np.concatenate(parts)) if parts else None
-        lo = np.minimum(np.maximum(self.dlb - z, -self.max_step), 0.0)
-        hi = np.maximum(np.minimum(self.dub - z, self.max_step), 0.0)
-        if radius is not None:
-            lo, hi = np.maximum(lo, -radius), np.minimum(hi, radius)
+        lo, hi = _step_bounds(z, self.dlb, self.dub, self.max_step, _NO_RADIUS if radius is None else radius)
         if self.m:
             lo = np.concatenate((lo, np.zeros(self.m)))
             hi = np.concatenate((hi, np.full(self.m, np.inf)))
@@ -337,9 +403,7 @@ class QPSubproblem:
     def violation(self, z: np.ndarray, x: np.ndarray, rhs=None) -> float:
         """Largest violation of the QP's constraints by the QP point ``x`` at ``z``."""
         G, h, lo, hi = self.rhs(z) if rhs is None else rhs
-        v = 0.0
-        if x.size:
-            v = max(v, (lo - x).max(), (x - hi).max())
+        v = _box_violation(lo, hi, x) if x.size else 0.0
         if G is not None:
             v = max(v, (G @ x - h).max())
         if self.A_eq is not None:
@@ -375,13 +439,11 @@ class QPSubproblem:
             _silence_highs_banner()
         t = time.perf_counter()
         try:
-            with warnings.catch_warnings():
-                for spec in _BACKEND_WARNINGS:
-                    warnings.filterwarnings("ignore", **spec)
-                if backend is None:
-                    sol = qpsolvers.solve_problem(problem, solver=solver, **options)
-                else:
-                    sol = backend(problem)
+            if getattr(_QUIET_STATE, "depth", 0):
+                sol = _call(problem, solver, backend, options)
+            else:
+                with quiet_backends():
+                    sol = _call(problem, solver, backend, options)
         except Exception as exc:  # any backend failure is recovered by the SQP
             return QPStep(None, False, math.inf, solver, f"{type(exc).__name__}: {exc}",
                           time.perf_counter() - t)
@@ -400,6 +462,13 @@ class QPSubproblem:
                 mult = np.maximum(np.asarray(zd, dtype=float).reshape(-1)[-self.m:], 0.0)
         return QPStep(x[: self.n], True, self.violation(z, x, rhs), solver, "", elapsed,
                       x[self.n:] if self.m else None, mult)
+
+
+def _call(problem: qpsolvers.Problem, solver: str, backend: QPBackend | None, options: Mapping[str, Any]):
+    """One backend call: the callable ``backend`` if given, else :func:`qpsolvers.solve_problem` with ``solver``."""
+    if backend is None:
+        return qpsolvers.solve_problem(problem, solver=solver, **options)
+    return backend(problem)
 
 
 _HIGHS_BANNER_SHOWN = False

@@ -98,6 +98,7 @@ from .qp import (
     QPStep,
     QPSubproblem,
     available_qp_solvers,
+    quiet_backends,
     resolve_backend,
     tolerance_options,
 )
@@ -227,7 +228,8 @@ def solve_sqp(
     chain = [(name, backend)] + [(f, None) for f in options.qp_fallbacks
                                  if f != name and f in available_qp_solvers()]
     solver = _SQPSolver(problem, x0, t0, env, options, feasible, chain, t_start)
-    return solver.run(start, hessian, callback)
+    with quiet_backends():  # once for every QP of the solve
+        return solver.run(start, hessian, callback)
 
 
 class _SQPSolver:

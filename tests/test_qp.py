@@ -441,3 +441,26 @@ def test_projection_with_groups_and_dwell_times_passes_contains_and_is_idempoten
         assert q is not z
         np.testing.assert_array_equal(q, z)
     assert rounded > 0
+
+
+def test_step_bounds_and_box_violation_are_numpys_to_the_bit():
+    """The compiled right-hand side and violation give NumPy's numbers, signed zeros included."""
+    from sqpbmpc.qp import _box_violation, _step_bounds
+
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        n = int(rng.integers(1, 9))
+        z = rng.choice([0.0, -0.0, 1.0, 2.5, -3.0], n) * rng.uniform(0.5, 1.5, n)
+        dlb = np.where(rng.random(n) < 0.2, -np.inf, z - rng.choice([0.0, 1.0, 1e5], n))
+        dub = np.where(rng.random(n) < 0.2, np.inf, z + rng.choice([0.0, -0.0, 1.0, 1e5], n))
+        radius = np.zeros(0) if rng.random() < 0.5 else rng.uniform(0.0, 2.0, n)
+        lo, hi = _step_bounds(z, dlb, dub, 1e4, radius)
+        want_lo = np.minimum(np.maximum(dlb - z, -1e4), 0.0)
+        want_hi = np.maximum(np.minimum(dub - z, 1e4), 0.0)
+        if radius.size:
+            want_lo, want_hi = np.maximum(want_lo, -radius), np.minimum(want_hi, radius)
+        for got, want in ((lo, want_lo), (hi, want_hi)):
+            np.testing.assert_array_equal(got, want)
+            np.testing.assert_array_equal(np.signbit(got), np.signbit(want))
+        x = rng.uniform(-3.0, 3.0, n + 2)
+        assert _box_violation(lo, hi, x) == max(0.0, (lo - x[:n]).max(), (x[:n] - hi).max())

@@ -313,6 +313,24 @@ def test_the_backend_wrappers_reports_of_a_failed_solve_are_filtered():
     assert not [w for w in seen if "OSQP exited" in str(w.message)], [str(w.message) for w in seen]
 
 
+@pytest.mark.skipif("osqp" not in qpsolvers.available_solvers, reason="needs OSQP")
+def test_the_filters_hold_for_a_qp_alone_and_are_lifted_after_a_solve():
+    """Entered once per SQP solve, the filter also covers a QP solved on its own, and ends with the solve."""
+    from sqpbmpc.feasible import FeasibleSet
+    from sqpbmpc.qp import QPSubproblem
+
+    qp = QPSubproblem(FeasibleSet(np.zeros(2), np.ones(2), 1, 0.0, 2.0))
+    z = np.array([0.5, 0.5, 1.0])
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        qp.solve(np.eye(3), np.array([1.0, -1.0, 0.3]), z, "osqp", None, {"max_iter": 1, "raise_error": False})
+        solve_sqp(_small_qp_problem(), [0.0], 0.0, [[0.2], [0.3]], [1.0], qp_solver="osqp",
+                  options=SQPOptions(qp_options={"max_iter": 1}, qp_fallbacks=("daqp",), max_iter=5))
+        assert not [w for w in seen if "OSQP exited" in str(w.message)], [str(w.message) for w in seen]
+        qpsolvers.solve_qp(np.eye(3), np.ones(3), solver="osqp", max_iter=1, raise_error=False)
+    assert [w for w in seen if "OSQP exited" in str(w.message)]  # the caller's own call warns as before
+
+
 def _prints_nothing_in_a_fresh_process(code: str) -> None:
     """Run ``code`` in a new interpreter (HiGHS prints its banner once per process) and check its standard output."""
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(ROOT), timeout=300)
