@@ -283,7 +283,8 @@ def cost_gradient(sweep) -> tuple[np.ndarray, Gradient]:
     grad = np.concatenate((gth, gs))
     if not np.isfinite(grad).all():
         raise SimulationError("the adjoint sweep produced a non-finite gradient")
-    structured = Gradient([gth[off[i] : off[i + 1]].copy() for i in range(P.n_intervals)], gs.copy(), gdur, lam)
+    # grad is a copy: the structured form may keep views of gth and gs, which nothing else holds.
+    structured = Gradient([gth[off[i] : off[i + 1]] for i in range(P.n_intervals)], gs, gdur, lam)
     return grad, structured
 
 
