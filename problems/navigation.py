@@ -235,7 +235,11 @@ def clean_scan(scan) -> tuple[np.ndarray, str]:
     n_bad = m - int(finite.sum())
     if n_bad:
         pts = pts[finite]
-    _, first = np.unique(pts, axis=0, return_index=True)
+    # The first of each run of equal points: a stable sort keeps a run in scan order (what np.unique's
+    # return_index gives, at a fraction of its cost on scans of a few dozen points).
+    order = np.lexsort((pts[:, 1], pts[:, 0]))
+    ranked = pts[order]
+    first = order[np.concatenate(([True], np.any(ranked[1:] != ranked[:-1], axis=1)))] if order.size else order
     n_dup = pts.shape[0] - first.size
     if n_dup:
         pts = pts[np.sort(first)]

@@ -72,6 +72,11 @@ def test_clean_scan_policy():
     np.testing.assert_array_equal(out, [[1.0, 2.0], [3.0, 4.0]])
     assert note == "dropped 3 non-finite and 1 duplicated of 6 scan points"
     assert out.flags.c_contiguous and out.dtype == np.float64
+    # Of equal points the first stays, in scan order (0.0 and -0.0 are one value).
+    pts = np.array([[2.0, 1.0], [0.0, 1.0], [2.0, 1.0], [-0.0, 1.0], [1.0, 1.0], [0.0, 1.0], [1.0, 0.0]])
+    out, note = clean_scan(pts)
+    np.testing.assert_array_equal(out, [[2.0, 1.0], [0.0, 1.0], [1.0, 1.0], [1.0, 0.0]])
+    assert not np.signbit(out[1, 0]) and note == "dropped 3 duplicated of 7 scan points"
     # A clean scan comes back unchanged, same order: the same costs.
     sc = navigation_problem("forest", 1)
     scan = sc.sense(np.array([2.0, 0.0, 0.3]))
