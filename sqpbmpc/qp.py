@@ -133,7 +133,11 @@ _QUIET_STATE = threading.local()  # depth of quiet_backends() contexts entered b
 
 @contextlib.contextmanager
 def quiet_backends():
-    """A context in which the backends' recoverable warnings (:data:`_BACKEND_WARNINGS`) are filtered out.
+    """A context in which the backends' recoverable warnings are filtered out.
+
+    They are the user warnings that qpsolvers' modules issue for a failed
+    or inexact solve, which the SQP sees in the returned solution and
+    recovers itself (the module's notes); any other warning passes.
 
     :meth:`QPSubproblem.solve` enters it for each backend call unless the
     calling thread is already inside one: :func:`~sqpbmpc.solve_sqp` enters it
@@ -154,7 +158,7 @@ def quiet_backends():
 
 @small_kernel
 def _step_bounds(z, dlb, dub, max_step, radius):
-    r"""The step's bounds :math:`\max(\ell - z, -d_{\max}) \le d \le \min(u - z, d_{\max})`, through 0.
+    r"""The step's bounds :math:`\max(\ell - z, -d_{\max}) \le d \le \min(u - z, d_{\max})`, each with 0 inside.
 
     Clipped to :math:`\pm` ``radius`` (one entry per variable) unless it is empty. Written with the
     comparisons of :func:`numpy.maximum` and :func:`numpy.minimum` (the second operand on ties, so signed zeros
