@@ -398,7 +398,8 @@ class QPSubproblem:
             G = np.vstack((G, Gn))
             parts.append(-np.asarray(h_nl, dtype=float))
         h = (parts[0] if len(parts) == 1 else np.concatenate(parts)) if parts else None
-        lo, hi = _step_bounds(z, self.dlb, self.dub, self.max_step, _NO_RADIUS if radius is None else radius)
+        lo, hi = _step_bounds(np.ascontiguousarray(z, dtype=float), self.dlb, self.dub, self.max_step,
+                              _NO_RADIUS if radius is None else np.ascontiguousarray(radius, dtype=float))
         if self.m:
             lo = np.concatenate((lo, np.zeros(self.m)))
             hi = np.concatenate((hi, np.full(self.m, np.inf)))

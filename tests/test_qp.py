@@ -464,3 +464,15 @@ def test_step_bounds_and_box_violation_are_numpys_to_the_bit():
             np.testing.assert_array_equal(np.signbit(got), np.signbit(want))
         x = rng.uniform(-3.0, 3.0, n + 2)
         assert _box_violation(lo, hi, x) == max(0.0, (lo - x[:n]).max(), (x[:n] - hi).max())
+
+
+def test_the_step_bounds_take_sequences_as_well_as_arrays():
+    from sqpbmpc.feasible import FeasibleSet
+
+    qp = QPSubproblem(FeasibleSet(np.zeros(2), np.ones(2), 1, 0.0, 2.0))
+    got = qp.rhs([0.5, 0.25, 1], radius=[0.1, 0.5, 0.2])
+    want = qp.rhs(np.array([0.5, 0.25, 1.0]), radius=np.array([0.1, 0.5, 0.2]))
+    for a, b in zip(got[2:], want[2:]):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(want[2], [-0.1, -0.25, -0.2])
+    np.testing.assert_array_equal(want[3], [0.1, 0.5, 0.2])
