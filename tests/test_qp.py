@@ -455,15 +455,17 @@ def test_step_bounds_and_box_violation_are_numpys_to_the_bit():
         dub = np.where(rng.random(n) < 0.2, np.inf, z + rng.choice([0.0, -0.0, 1.0, 1e5], n))
         radius = np.zeros(0) if rng.random() < 0.5 else rng.uniform(0.0, 2.0, n)
         lo, hi = _step_bounds(z, dlb, dub, 1e4, radius)
+        plain = _step_bounds.py_func(z, dlb, dub, 1e4, radius)  # what runs without numba
         want_lo = np.minimum(np.maximum(dlb - z, -1e4), 0.0)
         want_hi = np.maximum(np.minimum(dub - z, 1e4), 0.0)
         if radius.size:
             want_lo, want_hi = np.maximum(want_lo, -radius), np.minimum(want_hi, radius)
-        for got, want in ((lo, want_lo), (hi, want_hi)):
+        for got, want in ((lo, want_lo), (hi, want_hi), (plain[0], want_lo), (plain[1], want_hi)):
             np.testing.assert_array_equal(got, want)
             np.testing.assert_array_equal(np.signbit(got), np.signbit(want))
         x = rng.uniform(-3.0, 3.0, n + 2)
-        assert _box_violation(lo, hi, x) == max(0.0, (lo - x[:n]).max(), (x[:n] - hi).max())
+        want = max(0.0, (lo - x[:n]).max(), (x[:n] - hi).max())
+        assert _box_violation(lo, hi, x) == want == _box_violation.py_func(lo, hi, x)
 
 
 def test_the_step_bounds_take_sequences_as_well_as_arrays():
