@@ -115,9 +115,8 @@ def end_costs_rows(problem, Theta: np.ndarray, X_end: np.ndarray, env: Any, t0: 
     psi = terminal.values(X_end, env, t0 + problem.horizon if timed else 0.0)
     if not problem.switch_costs:
         return 0, psi
-    off = problem.layout.offsets
-    n = len(off) - 1
-    phi = np.array([_switch_sum(problem, [th[off[i] : off[i + 1]] for i in range(n)]) for th in Theta], dtype=float)
+    lay = problem.layout
+    phi = np.array([_switch_sum(problem, lay.unpack_theta(th)) for th in Theta], dtype=float)
     return phi, psi
 
 

@@ -334,7 +334,7 @@ class TerminalCost:
         Row ``b`` gets ``float(fun(X[b], env))`` exactly; subclasses may evaluate all rows at once.
         """
         ts = (t,) if self._time else ()
-        return np.array([float(self.fun(x, env, *ts)) for x in X], dtype=float).reshape(len(X))
+        return np.array([float(self.fun(x, env, *ts)) for x in X], dtype=float)
 
     def grad_x(self, x, env, t: float = 0.0):
         """:math:`\\partial \\Psi/\\partial x`, supplied or by central differences."""

@@ -444,11 +444,9 @@ class QPSubproblem:
             _silence_highs_banner()
         t = time.perf_counter()
         try:
-            if getattr(_QUIET_STATE, "depth", 0):
-                sol = _call(problem, solver, backend, options)
-            else:
-                with quiet_backends():
-                    sol = _call(problem, solver, backend, options)
+            with contextlib.nullcontext() if getattr(_QUIET_STATE, "depth", 0) else quiet_backends():
+                sol = (qpsolvers.solve_problem(problem, solver=solver, **options) if backend is None
+                       else backend(problem))
         except Exception as exc:  # any backend failure is recovered by the SQP
             return QPStep(None, False, math.inf, solver, f"{type(exc).__name__}: {exc}",
                           time.perf_counter() - t)
@@ -467,13 +465,6 @@ class QPSubproblem:
                 mult = np.maximum(np.asarray(zd, dtype=float).reshape(-1)[-self.m:], 0.0)
         return QPStep(x[: self.n], True, self.violation(z, x, rhs), solver, "", elapsed,
                       x[self.n:] if self.m else None, mult)
-
-
-def _call(problem: qpsolvers.Problem, solver: str, backend: QPBackend | None, options: Mapping[str, Any]):
-    """One backend call: the callable ``backend`` if given, else :func:`qpsolvers.solve_problem` with ``solver``."""
-    if backend is None:
-        return qpsolvers.solve_problem(problem, solver=solver, **options)
-    return backend(problem)
 
 
 _HIGHS_BANNER_SHOWN = False

@@ -506,12 +506,12 @@ _SCALAR = _Printer(scalar=True)
 _ARRAY = _Printer(scalar=False)
 
 
-def _body(outputs, ret, scalar: bool, env: str = "env") -> list[str]:
+def _body(outputs, ret, scalar: bool, env: str = "env", store: str | None = None) -> list[str]:
     """The lines of a generated function body (indented by 4).
 
     ``outputs`` are ``(target, expr)`` pairs written as ``target = expr`` where
     ``expr`` is not identically zero; ``ret`` an expression returned as a float
-    (or ``None``). All expressions are CSE'd together; the env sums become
+    (or ``None``), or with ``store`` assigned to it instead. All expressions are CSE'd together; the env sums become
     accumulators, computed first in one loop over the rows (``scalar``) or
     vectorized over them. Everything but the summands is a scalar, printed as
     such in both cases (a ``Piecewise`` evaluates only the branch it takes).
@@ -551,7 +551,8 @@ def _body(outputs, ret, scalar: bool, env: str = "env") -> list[str]:
         if e != 0:
             lines.append(f"{target} = {_SCALAR.doprint(e)}")
     if ret is not None:
-        lines.append(f"return float({_SCALAR.doprint(red[-1])})")
+        value = _SCALAR.doprint(red[-1])
+        lines.append(f"{store} = {value}" if store else f"return float({value})")
     return ["    " + line for line in lines]
 
 
@@ -588,14 +589,11 @@ def _plain_rows_function(fname: str, args: str, prologue: list[str], ret) -> lis
     ``numpy.errstate``: row ``b`` gets exactly the number that the one-point
     function gives for ``X[b]`` (the same scalar operations in the same order).
     """
-    body = ["        " + b for b in _body([], ret, scalar=False)]
-    last = body[-1].strip()
-    assert last.startswith("return float(") and last.endswith(")")
-    body[-1] = f"            out[_b] = {last[len('return float('):-1]}"
     lines = [f"def {fname}({args}):"] + ["    " + p for p in prologue]
     lines += ["    out = numpy.empty(X.shape[0])", "    with numpy.errstate(all='ignore'):",
               "        for _b in range(X.shape[0]):", "            x = X[_b]"]
-    return lines + body[:-1] + [body[-1], "    return out", ""]
+    lines += ["        " + b for b in _body([], ret, scalar=False, store="out[_b]")]
+    return lines + ["    return out", ""]
 
 
 def _path_parts(outputs):
