@@ -157,14 +157,22 @@ def quiet_backends():
 
 
 @small_kernel
-def _step_bounds(z, dlb, dub, max_step, radius):
-    r"""The step's bounds :math:`\max(\ell - z, -d_{\max}) \le d \le \min(u - z, d_{\max})`, each with 0 inside.
+def _step_data(z, n_theta, gaps, dlb, dub, max_step, radius):
+    r"""The iterate's part of the QP: the order rows' right-hand side and the step's bounds.
 
-    Clipped to :math:`\pm` ``radius`` (one entry per variable) unless it is empty. Written with the
-    comparisons of :func:`numpy.maximum` and :func:`numpy.minimum` (the second operand on ties, so signed zeros
-    come out as NumPy's).
+    ``h_k = (s_{k+1} - s_k) - \delta_{k+1}`` for the order rows
+    :math:`d_{s,k} - d_{s,k+1} \le h_k` (``gaps`` holds the minimum lengths
+    :math:`\delta_1..\delta_{N-1}`), and
+    :math:`\max(\ell - z, -d_{\max}) \le d \le \min(u - z, d_{\max})`, each with 0
+    inside, clipped to :math:`\pm` ``radius`` (one entry per variable) unless it is empty. The
+    bounds are written with the comparisons of :func:`numpy.maximum` and :func:`numpy.minimum` (the
+    second operand on ties, so signed zeros come out as NumPy's); ``h`` is NumPy's
+    ``s[1:] - s[:-1] - gaps``.
     """
     n = z.shape[0]
+    h = np.empty(gaps.shape[0])
+    for k in range(gaps.shape[0]):
+        h[k] = (z[n_theta + k + 1] - z[n_theta + k]) - gaps[k]
     lo = np.empty(n)
     hi = np.empty(n)
     clip = radius.shape[0] > 0
@@ -180,12 +188,21 @@ def _step_bounds(z, dlb, dub, max_step, radius):
             b = b if b < radius[j] else radius[j]
         lo[j] = a
         hi[j] = b
-    return lo, hi
+    return h, lo, hi
 
 
 @small_kernel
-def _box_violation(lo, hi, x):
-    r""":math:`\max(0, \max_j (lo_j - x_j), \max_j (x_j - hi_j))` over the first ``lo.size`` entries of ``x``."""
+def _simple_violation(lo, hi, x, n_theta, h):
+    r"""The violation of the bounds and the order rows by the QP point ``x``, and whether ``x`` is finite.
+
+    :math:`\max(0, \max_j (lo_j - x_j), \max_j (x_j - hi_j), \max_k (x_{n_\theta + k} - x_{n_\theta + k + 1} - h_k))`
+    over the first ``lo.size`` entries of ``x`` and the ``h.size`` order rows: NumPy's
+    ``(G @ x - h).max()`` of the order rows, whose two nonzero entries make the product exact up to the
+    one rounding of the difference. Returns ``(v, finite)``, ``finite`` over the whole of ``x``.
+    """
+    finite = True
+    for j in range(x.shape[0]):
+        finite = finite and np.isfinite(x[j])
     v = 0.0
     for j in range(lo.shape[0]):
         d = lo[j] - x[j]
@@ -194,7 +211,11 @@ def _box_violation(lo, hi, x):
         d = x[j] - hi[j]
         if d > v:
             v = d
-    return v
+    for k in range(h.shape[0]):
+        d = (x[n_theta + k] - x[n_theta + k + 1]) - h[k]
+        if d > v:
+            v = d
+    return v, finite
 
 
 def tolerance_options(solver: str, tol: float | None) -> dict:
@@ -386,8 +407,10 @@ class QPSubproblem:
 
     def rhs(self, z: np.ndarray, h_nl=None, J_nl=None, radius=None):
         """``G``, ``h``, ``lb`` and ``ub`` of the QP at the iterate ``z`` (``|d_j| <= radius_j`` if given)."""
-        s = z[self.n_theta:]
-        parts = [s[1:] - s[:-1] - self.gaps_mid] if self.n_order else []
+        z = np.ascontiguousarray(z, dtype=float)
+        h_order, lo, hi = _step_data(z, self.n_theta, self.gaps_mid, self.dlb, self.dub, self.max_step,
+                                     _NO_RADIUS if radius is None else np.ascontiguousarray(radius, dtype=float))
+        parts = [h_order] if self.n_order else []
         if self.up_rows.size:
             parts.append(self.row_hi - self.A[self.up_rows] @ z)
         if self.lo_rows.size:
@@ -398,22 +421,38 @@ class QPSubproblem:
             G = np.vstack((G, Gn))
             parts.append(-np.asarray(h_nl, dtype=float))
         h = (parts[0] if len(parts) == 1 else np.concatenate(parts)) if parts else None
-        lo, hi = _step_bounds(np.ascontiguousarray(z, dtype=float), self.dlb, self.dub, self.max_step,
-                              _NO_RADIUS if radius is None else np.ascontiguousarray(radius, dtype=float))
         if self.m:
             lo = np.concatenate((lo, np.zeros(self.m)))
             hi = np.concatenate((hi, np.full(self.m, np.inf)))
         return (G if G.shape[0] else None), h, lo, hi
 
     def violation(self, z: np.ndarray, x: np.ndarray, rhs=None) -> float:
-        """Largest violation of the QP's constraints by the QP point ``x`` at ``z``."""
-        G, h, lo, hi = self.rhs(z) if rhs is None else rhs
-        v = _box_violation(lo, hi, x) if x.size else 0.0
-        if G is not None:
-            v = max(v, (G @ x - h).max())
+        """Largest violation of the QP's constraints by the QP point ``x = (d, v)`` at ``z``.
+
+        Raises
+        ------
+        InvalidArgumentError
+            If ``x`` is not a vector of the QP's ``n + m`` variables.
+        """
+        x = np.ascontiguousarray(x, dtype=float)
+        if x.shape != (self.n + self.m,):
+            raise InvalidArgumentError(f"x has shape {x.shape}; the QP has {self.n + self.m} variables")
+        return self._checked(x, self.rhs(z) if rhs is None else rhs)[0]
+
+    def _checked(self, x: np.ndarray, rhs) -> tuple[float, bool]:
+        """The violation of the QP point ``x`` (of the right length) and whether it is finite.
+
+        The bounds and the order rows, the first ``n_order`` rows of ``G``, in one compiled loop;
+        the other rows and the equalities by their products.
+        """
+        G, h, lo, hi = rhs
+        no = self.n_order
+        v, finite = _simple_violation(lo, hi, x, self.n_theta, h[:no] if no else _NO_RADIUS)
+        if G is not None and G.shape[0] > no:
+            v = max(v, (G[no:] @ x - h[no:]).max())
         if self.A_eq is not None:
             v = max(v, np.abs(self.A_eq @ x).max())
-        return float(v)
+        return float(v), finite
 
     def solve(self, B: np.ndarray, g: np.ndarray, z: np.ndarray, solver: str,
               backend: QPBackend | None, options: Mapping[str, Any], h_nl=None, J_nl=None,
@@ -454,8 +493,9 @@ class QPSubproblem:
         x = getattr(sol, "x", None)
         if not getattr(sol, "found", x is not None) or x is None:
             return QPStep(None, False, math.inf, solver, "backend reported no solution", elapsed)
-        x = np.asarray(x, dtype=float).reshape(-1)
-        if x.shape != (self.n + self.m,) or not np.isfinite(x).all():
+        x = np.ascontiguousarray(x, dtype=float).reshape(-1)
+        violation, finite = self._checked(x, rhs) if x.shape == (self.n + self.m,) else (math.inf, False)
+        if not finite:
             return QPStep(None, False, math.inf, solver, "backend returned a non-finite or misshapen point",
                           elapsed)
         mult = None
@@ -463,7 +503,7 @@ class QPSubproblem:
             zd = getattr(sol, "z", None)
             if zd is not None and np.size(zd) == (G.shape[0] if G is not None else 0):
                 mult = np.maximum(np.asarray(zd, dtype=float).reshape(-1)[-self.m:], 0.0)
-        return QPStep(x[: self.n], True, self.violation(z, x, rhs), solver, "", elapsed,
+        return QPStep(x[: self.n], True, violation, solver, "", elapsed,
                       x[self.n:] if self.m else None, mult)
 
 

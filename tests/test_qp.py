@@ -443,29 +443,62 @@ def test_projection_with_groups_and_dwell_times_passes_contains_and_is_idempoten
     assert rounded > 0
 
 
-def test_step_bounds_and_box_violation_are_numpys_to_the_bit():
+def test_step_data_and_violation_are_numpys_to_the_bit():
     """The compiled right-hand side and violation give NumPy's numbers, signed zeros included."""
-    from sqpbmpc.qp import _box_violation, _step_bounds
+    from sqpbmpc.qp import _simple_violation, _step_data
 
     rng = np.random.default_rng(11)
-    for _ in range(200):
-        n = int(rng.integers(1, 9))
+    for _ in range(300):
+        nt, N = int(rng.integers(0, 6)), int(rng.integers(0, 4))
+        n = nt + N
         z = rng.choice([0.0, -0.0, 1.0, 2.5, -3.0], n) * rng.uniform(0.5, 1.5, n)
+        z[nt:] = np.sort(z[nt:]) if rng.random() < 0.7 else z[nt:]
+        gaps = rng.choice([0.0, -0.0, 0.1, 1.0], max(N - 1, 0))
         dlb = np.where(rng.random(n) < 0.2, -np.inf, z - rng.choice([0.0, 1.0, 1e5], n))
         dub = np.where(rng.random(n) < 0.2, np.inf, z + rng.choice([0.0, -0.0, 1.0, 1e5], n))
         radius = np.zeros(0) if rng.random() < 0.5 else rng.uniform(0.0, 2.0, n)
-        lo, hi = _step_bounds(z, dlb, dub, 1e4, radius)
-        plain = _step_bounds.py_func(z, dlb, dub, 1e4, radius)  # what runs without numba
+        s = z[nt:]
+        want_h = s[1:] - s[:-1] - gaps
         want_lo = np.minimum(np.maximum(dlb - z, -1e4), 0.0)
         want_hi = np.maximum(np.minimum(dub - z, 1e4), 0.0)
         if radius.size:
             want_lo, want_hi = np.maximum(want_lo, -radius), np.minimum(want_hi, radius)
-        for got, want in ((lo, want_lo), (hi, want_hi), (plain[0], want_lo), (plain[1], want_hi)):
-            np.testing.assert_array_equal(got, want)
-            np.testing.assert_array_equal(np.signbit(got), np.signbit(want))
-        x = rng.uniform(-3.0, 3.0, n + 2)
-        want = max(0.0, (lo - x[:n]).max(), (x[:n] - hi).max())
-        assert _box_violation(lo, hi, x) == want == _box_violation.py_func(lo, hi, x)
+        got = _step_data(z, nt, gaps, dlb, dub, 1e4, radius)
+        plain = _step_data.py_func(z, nt, gaps, dlb, dub, 1e4, radius)  # what runs without numba
+        for out in (got, plain):
+            for a, want in zip(out, (want_h, want_lo, want_hi)):
+                np.testing.assert_array_equal(a, want)
+                np.testing.assert_array_equal(np.signbit(a), np.signbit(want))
+        # The QP point: a step that ties, crosses or meets the order rows, with zeros of both signs.
+        x = rng.choice([0.0, -0.0, 1.0, -1.0], n + 2) * rng.uniform(0.0, 3.0, n + 2)
+        if N > 1 and rng.random() < 0.5:
+            x[nt + 1] = x[nt] - want_h[0]  # on the first order row: G x - h = 0 up to rounding
+        G = np.zeros((max(N - 1, 0), n + 2))
+        for k in range(N - 1):
+            G[k, nt + k], G[k, nt + k + 1] = 1.0, -1.0
+        want = max(0.0, (want_lo - x[:n]).max(initial=0.0), (x[:n] - want_hi).max(initial=0.0),
+                   (G @ x - want_h).max(initial=0.0))
+        for fn in (_simple_violation, _simple_violation.py_func):
+            v, finite = fn(got[1], got[2], x, nt, want_h)
+            assert v == want and not np.signbit(v) and finite
+        x[-1] = np.nan
+        assert not _simple_violation(got[1], got[2], x, nt, want_h)[1]
+
+
+def test_the_violation_of_a_qp_point_counts_every_row():
+    """Bounds, order rows, general rows and equalities all enter the QP point's violation."""
+    from sqpbmpc.feasible import FeasibleSet
+
+    fs = FeasibleSet(np.array([0.0, 0.0]), np.array([1.0, 1.0]), 2, 0.0, 2.0, groups=[np.array([0, 1])])
+    qp = QPSubproblem(fs, A=np.array([[1.0, 0.0, 0.0, 0.0]]), row_upper=np.array([0.5]))
+    z = np.array([0.25, 0.25, 0.5, 1.0])
+    assert qp.violation(z, np.zeros(4)) == 0.0
+    assert qp.violation(z, np.array([0.0, 0.0, 0.75, 0.0])) == pytest.approx(0.25)  # order: s1 + d1 > s2 + d2
+    assert qp.violation(z, np.array([0.5, 0.5, 0.0, 0.0])) == pytest.approx(0.25 + 1e-9 * 1.5)  # the row
+    assert qp.violation(z, np.array([0.0, 0.125, 0.0, 0.0])) == pytest.approx(0.125)  # the shared pair
+    assert qp.violation(z, np.array([0.0, 0.0, 0.0, 1.5])) == pytest.approx(0.5)  # s2 + d2 beyond the horizon
+    with pytest.raises(sqpbmpc.InvalidArgumentError, match="variables"):
+        qp.violation(z, np.zeros(3))
 
 
 def test_the_step_bounds_take_sequences_as_well_as_arrays():
