@@ -896,9 +896,11 @@ def _load(key: str, kind: str, make_source) -> types.ModuleType:
 
 
 class _Plain:
-    """A part's plain functions, generated on first use; ``compiled``: a path constraint's numba functions."""
+    """A part's plain functions, generated on first use; ``compiled``: a path constraint's numba functions.
 
-    __slots__ = ("spec", "compiled", "_mod")
+    A function looked up once is kept as an attribute of the instance, so that later calls find it
+    without this class's ``__getattr__``.
+    """
 
     def __init__(self, spec: _Spec, compiled: bool = False):
         self.spec = spec
@@ -917,7 +919,9 @@ class _Plain:
             else:
                 mod = _load(spec.key, spec.kind, lambda cache: _plain_source(spec))
             self._mod = mod
-        return getattr(mod, item)
+        fn = getattr(mod, item)
+        setattr(self, item, fn)
+        return fn
 
 
 # --------------------------------------------------------------------------- the objects
