@@ -63,6 +63,7 @@ import numpy as np
 
 from .constraints import TerminalConstraint
 from .exceptions import InvalidArgumentError, SimulationError
+from .jit import small_kernel
 from .simulate import RK4_B, RK4_C
 
 __all__ = ["Gradient", "rk4_adjoint", "backward", "cost_gradient", "nonlinear_constraints"]
@@ -266,8 +267,8 @@ def cost_gradient(sweep) -> tuple[np.ndarray, Gradient]:
         If the gradient is not finite.
     """
     P = sweep.problem
-    off = P.layout.offsets
-    thetas = sweep.thetas
+    lay = P.layout
+    off = lay.offsets
     traj = sweep.trajectory
     psi = P.terminal_cost
     if getattr(psi, "time_dependent", False):
@@ -275,17 +276,40 @@ def cost_gradient(sweep) -> tuple[np.ndarray, Gradient]:
     else:
         lam_end = np.asarray(psi.grad_x(traj.x[-1], sweep.env), dtype=float)
     lam, gth, gdur = backward(sweep, lam_end)
-    for i, c in enumerate(P.switch_costs):
-        g_cur, g_prev = c.grad(thetas[i + 1], thetas[i])
-        gth[off[i + 1] : off[i + 2]] += g_cur
-        gth[off[i] : off[i + 1]] += g_prev
-    gs = gdur[:-1] - gdur[1:]
-    grad = np.concatenate((gth, gs))
-    if not np.isfinite(grad).all():
+    if P.switch_costs:
+        thetas = sweep.thetas
+        for i, c in enumerate(P.switch_costs):
+            g_cur, g_prev = c.grad(thetas[i + 1], thetas[i])
+            gth[off[i + 1] : off[i + 2]] += g_cur
+            gth[off[i] : off[i + 1]] += g_prev
+    grad, gs, finite = _gradient_vector(gth, gdur)
+    if not finite:
         raise SimulationError("the adjoint sweep produced a non-finite gradient")
     # grad is a copy: the structured form may keep views of gth and gs, which nothing else holds.
-    structured = Gradient([gth[off[i] : off[i + 1]] for i in range(P.n_intervals)], gs, gdur, lam)
-    return grad, structured
+    return grad, Gradient(lay.theta_views(gth), gs, gdur, lam)
+
+
+@small_kernel
+def _gradient_vector(gth, gdur):
+    r"""``grad = (gth, gs)`` with :math:`\partial J/\partial s_i = \partial J/\partial h_{i-1} - \partial J/\partial h_i`.
+
+    Returns ``(grad, gs, finite)``: ``grad`` a new array, ``gs`` another, each entry as NumPy's
+    ``gdur[:-1] - gdur[1:]``, and whether every entry of ``grad`` is finite.
+    """
+    nt = gth.shape[0]
+    N = gdur.shape[0] - 1
+    grad = np.empty(nt + N)
+    gs = np.empty(N)
+    finite = True
+    for j in range(nt):
+        grad[j] = gth[j]
+        finite = finite and np.isfinite(gth[j])
+    for i in range(N):
+        v = gdur[i] - gdur[i + 1]
+        gs[i] = v
+        grad[nt + i] = v
+        finite = finite and np.isfinite(v)
+    return grad, gs, finite
 
 
 def nonlinear_constraints(evaluation, jacobian: bool = False,

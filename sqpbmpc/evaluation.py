@@ -29,6 +29,7 @@ import numpy as np
 
 from .adjoint import Gradient, cost_gradient
 from .exceptions import InvalidArgumentError, SimulationError
+from .jit import small_kernel
 from .simulate import ForwardSweep, Trajectory
 
 __all__ = ["Evaluation", "evaluate"]
@@ -79,6 +80,27 @@ class Evaluation:
         grad, structured = cost_gradient(self.sweep)
         return Evaluation(self.fun, grad, self.trajectory, structured, self.time_forward,
                           time.perf_counter() - t_back, self.sweep)
+
+
+@small_kernel
+def _interval_grid(z, n_theta, horizon, t0):
+    r"""The edges :math:`(0, s_1..s_N, \Delta)` of the intervals of ``z = (theta, s)``, their durations and starts.
+
+    Durations :math:`h_i = e_{i+1} - e_i` and absolute starts :math:`t_0 + e_i`, elementwise as NumPy's
+    ``edges[1:] - edges[:-1]`` and ``t0 + edges[:-1]``.
+    """
+    N = z.shape[0] - n_theta
+    edges = np.empty(N + 2)
+    edges[0] = 0.0
+    for i in range(N):
+        edges[i + 1] = z[n_theta + i]
+    edges[N + 1] = horizon
+    dur = np.empty(N + 1)
+    starts = np.empty(N + 1)
+    for i in range(N + 1):
+        dur[i] = edges[i + 1] - edges[i]
+        starts[i] = t0 + edges[i]
+    return edges, dur, starts
 
 
 def _switch_sum(problem, thetas) -> float:
@@ -158,12 +180,11 @@ def evaluate(problem, x0: np.ndarray, t0: float, z: np.ndarray, env: Any = None,
     """
     lay = problem.layout
     off = lay.offsets
+    z = np.ascontiguousarray(z, dtype=float)
     th = z[: lay.n_theta]
-    s = z[lay.n_theta :]
     H = problem.horizon
-    edges = np.empty(s.size + 2)  # (0, s, H)
-    edges[0], edges[1:-1], edges[-1] = 0.0, s, H
-    dur = edges[1:] - edges[:-1]
+    # (0, s, H), the durations and the absolute start of each interval (for models that depend on time)
+    edges, dur, starts = _interval_grid(z, lay.n_theta, float(H), float(t0))
     K = problem.steps_per_interval
     t_start = time.perf_counter()
     compiled = problem.compiled
@@ -171,7 +192,6 @@ def evaluate(problem, x0: np.ndarray, t0: float, z: np.ndarray, env: Any = None,
     model = compiled if env_k is not None else problem.python_model
     if env_k is None:
         env_k = env
-    starts = t0 + edges[:-1]  # the absolute start of each interval, for models that depend on time
     xs, stages, kf, kl, lint, bad = model.forward(x0, dur, K, th, off, env_k, starts)
     behaviors = problem.behaviors
     if bad >= 0:
@@ -183,8 +203,7 @@ def evaluate(problem, x0: np.ndarray, t0: float, z: np.ndarray, env: Any = None,
             interval=i,
             time=t_bad,
         )
-    thetas = [th[off[i] : off[i + 1]] for i in range(lay.n_intervals)]
-    phi, psi = end_costs(problem, thetas, xs[-1], env, t0)
+    phi, psi = end_costs(problem, lay.theta_views(th) if problem.switch_costs else (), xs[-1], env, t0)
     if not (math.isfinite(phi) and math.isfinite(psi)):
         raise SimulationError(
             f"the {'switch' if not math.isfinite(phi) else 'terminal'} cost is not finite",
@@ -197,6 +216,6 @@ def evaluate(problem, x0: np.ndarray, t0: float, z: np.ndarray, env: Any = None,
         return t0 + np.append(np.repeat(edges[:-1], K) + np.repeat(dur, K) * grid_k / K, edges[-1])
 
     traj = Trajectory(times, xs, grid_interval.copy(), lint, phi, psi)
-    sweep = ForwardSweep(problem, model, env, env_k, x0, th, thetas, dur, stages, kf, kl, traj, t0, starts)
+    sweep = ForwardSweep(problem, model, env, env_k, x0, th, dur, stages, kf, kl, traj, t0, starts)
     ev = Evaluation(traj.cost, None, traj, None, time.perf_counter() - t_start, 0.0, sweep)
     return ev.with_gradient() if gradient else ev

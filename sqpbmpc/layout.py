@@ -118,6 +118,11 @@ class Layout:
         off = self.offsets
         return [np.array(z[off[i] : off[i + 1]], dtype=float) for i in range(self.n_intervals)]
 
+    def theta_views(self, z: np.ndarray) -> list[np.ndarray]:
+        """The per-interval parameter vectors held in the array ``z``, as views of it (no copies)."""
+        off = self.offsets
+        return [z[off[i] : off[i + 1]] for i in range(self.n_intervals)]
+
     def pack(self, theta: Sequence[np.ndarray], s: np.ndarray) -> np.ndarray:
         """``z`` from parameter vectors and relative switch times.
 

@@ -38,6 +38,7 @@ stage. (Models written without time are adapted to it by
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -281,7 +282,7 @@ class ForwardSweep:
     th : ndarray
         All parameters, concatenated.
     thetas : list of ndarray
-        Views of ``th``, one per interval.
+        Views of ``th``, one per interval (made on first access).
     dur : ndarray, shape (N + 1,)
         Interval durations.
     stages, kf, kl : ndarray
@@ -300,7 +301,6 @@ class ForwardSweep:
     env_kernel: Any
     x0: np.ndarray
     th: np.ndarray
-    thetas: list
     dur: np.ndarray
     stages: np.ndarray
     kf: np.ndarray
@@ -308,3 +308,8 @@ class ForwardSweep:
     trajectory: Trajectory
     t0: float = 0.0
     t_start: np.ndarray | None = None
+
+    @functools.cached_property
+    def thetas(self) -> list:
+        """Views of :attr:`th`, one per interval."""
+        return self.problem.layout.theta_views(self.th)

@@ -78,6 +78,33 @@ def test_small_kernels_compiled_and_interpreted_agree(rng):
     assert floored > 0
 
 
+def test_grid_and_gradient_kernels_are_numpys_to_the_bit(rng):
+    """The intervals' grid and the assembled gradient: NumPy's numbers, compiled and as written."""
+    from sqpbmpc.adjoint import _gradient_vector
+    from sqpbmpc.evaluation import _interval_grid
+
+    for k in range(200):
+        nt, N = int(rng.integers(0, 5)), int(rng.integers(0, 5))
+        z = rng.choice([0.0, -0.0, 0.3, 1.7], nt + N) * rng.uniform(0.5, 1.5, nt + N)
+        H, t0 = float(rng.choice([0.0, 2.0, 3.3])), float(rng.choice([-0.0, 0.0, 0.1, 12.3]))
+        s = z[nt:]
+        edges = np.empty(N + 2)
+        edges[0], edges[1:-1], edges[-1] = 0.0, s, H
+        want = (edges, edges[1:] - edges[:-1], t0 + edges[:-1])
+        gth, gdur = rng.normal(size=nt), rng.choice([0.0, -0.0, 1.0, -2.5], N + 1) * rng.uniform(0.5, 2.0, N + 1)
+        if k % 10 == 0 and N:
+            gdur[0] = np.inf if k % 20 else np.nan
+        gs = gdur[:-1] - gdur[1:]
+        for fn_grid, fn_grad in ((_interval_grid, _gradient_vector), (_interval_grid.py_func, _gradient_vector.py_func)):
+            for got, w in zip(fn_grid(z, nt, H, t0), want):
+                np.testing.assert_array_equal(got, w)
+                np.testing.assert_array_equal(np.signbit(got), np.signbit(w))
+            grad, got_gs, finite = fn_grad(gth, gdur)
+            np.testing.assert_array_equal(grad, np.concatenate((gth, gs)))
+            np.testing.assert_array_equal(np.signbit(got_gs), np.signbit(gs))
+            assert finite == bool(np.isfinite(grad).all())
+
+
 @pytest.mark.parametrize("n", [0, 1, 2, 3, 4])
 def test_orbit_compiled_matches_plain(n, rng):
     sc, sp = orbit_problem(n), orbit_problem(n, compiled=False)

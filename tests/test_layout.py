@@ -21,6 +21,15 @@ def test_sizes_offsets_and_slices_with_empty_intervals():
     assert lay.tau_slice == slice(6, 10)
 
 
+def test_theta_views_share_the_memory_of_the_vector_and_copies_do_not():
+    lay = Layout((0, 3, 0, 1, 2))
+    th = np.arange(6.0)
+    views, copies = lay.theta_views(th), lay.unpack_theta(th)
+    assert [v.tolist() for v in views] == [c.tolist() for c in copies] == [[], [0, 1, 2], [], [3], [4, 5]]
+    assert all(np.shares_memory(v, th) for v in views if v.size)
+    assert not any(np.shares_memory(c, th) for c in copies)
+
+
 def test_single_interval_has_no_switch_times():
     lay = Layout((2,))
     assert (lay.n_intervals, lay.n_switches, lay.size) == (1, 0, 2)
