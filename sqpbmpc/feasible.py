@@ -243,6 +243,16 @@ class FeasibleSet:
             out[self.n_theta:] = s
         return out
 
+    def project_rows(self, Z: np.ndarray) -> np.ndarray:
+        """:meth:`project` (without snapping) of every row of ``Z``, as a new array of the same shape."""
+        Z = np.ascontiguousarray(Z, dtype=float)
+        if self.groups or self.shifted:
+            return np.array([self.project(z) for z in Z]).reshape(Z.shape)
+        out = np.empty_like(Z)
+        for b in range(Z.shape[0]):
+            out[b] = _project_kernel(Z[b], self.zlb, self.zub, self.n_theta, self.u_lo, self.u_hi, _NO_SNAP)
+        return out
+
     def _repair_gaps(self, s: np.ndarray) -> None:
         """Widen gaps that rounding left short, by single ulps (forwards, then from the end)."""
         g = self.gaps

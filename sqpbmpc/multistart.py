@@ -223,31 +223,39 @@ class MultiStart:
         Seeds within ``distinct`` of the warm plan (scaled infinity norm, see
         the class docs) are left out.
         """
+        kinds, Z = self._seed_rows(problem, warm, t0, min_first_interval)
+        return list(zip(kinds, Z))
+
+    def _seed_rows(self, problem, warm: SQPResult, t0: float, min_first_interval: float) -> tuple[list[str], np.ndarray]:
+        """:meth:`seeds` as the list of kinds and the array of the plans ``z``, one row each."""
         lay = problem.layout
         N, H = problem.n_switches, problem.horizon
-        feas = problem.feasible_set(min_first_interval)
         zw = np.concatenate((lay.pack_theta(warm.theta), np.asarray(warm.tau, dtype=float) - t0))
         th_w = zw[: lay.n_theta]
         lo, hi = problem.params_lower, problem.params_upper
         lo = np.where(np.isfinite(lo), lo, th_w - 1.0)
         hi = np.where(np.isfinite(hi), hi, th_w + 1.0)
-        out: list[tuple[str, np.ndarray]] = []
+        kinds: list[str] = []
+        rows: list[np.ndarray] = []
         if self.mirror is not None:
             th = [np.asarray(self.mirror(np.array(a), i), dtype=float).reshape(a.shape)
                   for i, a in enumerate(warm.theta)]
-            out.append(("mirror", np.concatenate((lay.pack_theta(th), zw[lay.n_theta:]))))
+            kinds.append("mirror")
+            rows.append(np.concatenate((lay.pack_theta(th), zw[lay.n_theta:]))[None])
         if self.cold:
-            out.append(("cold", self._cold(problem, t0)))
+            kinds.append("cold")
+            rows.append(self._cold(problem, t0)[None])
         if self.samples:
             drawn = self._rng.uniform(lo, hi, (self.samples, lay.n_theta))
             s = np.sort(self._rng.uniform(0.0, H, (self.samples, N)), axis=1)
-            out += [("sample", z) for z in np.hstack((drawn, s))]
-        if not out:
-            return []
+            kinds += ["sample"] * self.samples
+            rows.append(np.hstack((drawn, s)))
+        if not kinds:
+            return [], np.zeros((0, lay.size))
         scale = np.concatenate((np.where(hi > lo, hi - lo, 1.0), np.full(N, H if H > 0 else 1.0)))
-        Z = np.array([feas.project(z) for _, z in out])
+        Z = problem.feasible_set(min_first_interval).project_rows(np.vstack(rows))
         far = np.max(np.abs(Z - zw) / scale, axis=1, initial=0.0) > self.distinct
-        return [(kind, z) for (kind, _), z, keep in zip(out, Z, far) if keep]
+        return [kind for kind, keep in zip(kinds, far) if keep], Z[far]
 
     def _cold(self, problem, t0: float) -> np.ndarray:
         """The cold seed ``z``: the bound controller's initial plan, else mid-bounds with even switch times."""
@@ -273,11 +281,11 @@ class MultiStart:
         self._calls += 1
         if not np.isfinite(warm.fun) or warm.theta is None or (self._calls - 1) % self.every:
             return warm
-        seeds = self.seeds(problem, warm, t0, min_first_interval)
-        self.last["seeds"] = len(seeds)
-        if not seeds or not self.refine:
+        kinds, Z = self._seed_rows(problem, warm, t0, min_first_interval)
+        self.last["seeds"] = len(kinds)
+        if not kinds or not self.refine:
             return warm
-        costs = problem.costs(x0, t0, np.array([z for _, z in seeds]), env)
+        costs = problem.costs(x0, t0, Z, env)
         bar = warm.fun + (self.promising - 1.0) * max(abs(warm.fun), 1.0)
         order = [k for k in np.argsort(costs, kind="stable") if np.isfinite(costs[k]) and costs[k] <= bar]
         order = order[: self.refine]
@@ -287,7 +295,7 @@ class MultiStart:
         lay = problem.layout
         best: tuple[str, SQPResult] | None = None
         for k in order:
-            z = seeds[k][1]
+            z = Z[k]
             try:
                 res = optimizer(problem, x0, t0, lay.unpack_theta(z[: lay.n_theta]), t0 + z[lay.n_theta:], env,
                                 options=opts, hessian=None, min_first_interval=min_first_interval)
@@ -295,7 +303,7 @@ class MultiStart:
                 continue
             self.last["refined"] += 1
             if np.isfinite(res.fun) and res.theta is not None and (best is None or self._better(res, best[1], opts)):
-                best = (seeds[k][0], res)
+                best = (kinds[k], res)
         if best is None:
             return warm
         self.last["best_seed_cost"] = float(best[1].fun)

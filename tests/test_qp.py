@@ -443,6 +443,22 @@ def test_projection_with_groups_and_dwell_times_passes_contains_and_is_idempoten
     assert rounded > 0
 
 
+@pytest.mark.parametrize("groups, gaps", [((), None), (([0, 1],), None), ((), [0.0, 0.2, 0.1])])
+def test_projecting_rows_is_projecting_each_row(groups, gaps):
+    """project_rows: row b is project(Z[b]) to the bit, on the plain set, with a group and with dwell times."""
+    from sqpbmpc.feasible import FeasibleSet
+
+    fs = FeasibleSet(np.array([-1.0, -1.0, 0.0]), np.array([1.0, 2.0, 0.5]), 2, 0.05, 2.0, groups=groups,
+                     min_lengths=None if gaps is None else np.array(gaps))
+    Z = np.random.default_rng(3).normal(scale=1.5, size=(40, 5))
+    got = fs.project_rows(Z)
+    assert got.shape == Z.shape and not np.shares_memory(got, Z)
+    for z, row in zip(Z, got):
+        np.testing.assert_array_equal(row, fs.project(z))
+        assert fs.contains(row)
+    assert fs.project_rows(np.zeros((0, 5))).shape == (0, 5)
+
+
 def test_step_data_and_violation_are_numpys_to_the_bit():
     """The compiled right-hand side and violation give NumPy's numbers, signed zeros included."""
     from sqpbmpc.qp import _simple_violation, _step_data
