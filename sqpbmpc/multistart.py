@@ -49,11 +49,47 @@ import numpy as np
 
 from ._validation import check_callable, finite_float, non_negative_int, real_number
 from .exceptions import InvalidArgumentError, SQPBMPCError
+from .jit import small_kernel
 from .options import SQPOptions
 from .result import SQPResult
 from .sqp import SQPOptimizer
 
 __all__ = ["MultiStart"]
+
+
+@small_kernel
+def _sampling_box(lb, ub, th_w, N, H):
+    r"""The box the parameters are drawn from, and the scales of the distance test (class docs).
+
+    ``lo = lb`` where finite, else the warm value :math:`-1`; ``hi = ub`` where finite, else the
+    warm value :math:`+1`; ``scale`` is ``hi - lo`` where positive (else 1) for the parameters and
+    :math:`\Delta` (1 for a zero horizon) for the ``N`` switch times.
+    """
+    nt = lb.shape[0]
+    lo = np.empty(nt)
+    hi = np.empty(nt)
+    scale = np.empty(nt + N)
+    for j in range(nt):
+        lo[j] = lb[j] if np.isfinite(lb[j]) else th_w[j] - 1.0
+        hi[j] = ub[j] if np.isfinite(ub[j]) else th_w[j] + 1.0
+        scale[j] = hi[j] - lo[j] if hi[j] > lo[j] else 1.0
+    for i in range(N):
+        scale[nt + i] = H if H > 0 else 1.0
+    return lo, hi, scale
+
+
+@small_kernel
+def _far_from(Z, zw, scale, r):
+    r"""Whether each row :math:`z` of ``Z`` lies farther than ``r`` from ``zw``: :math:`\max_j |z_j - z_{w,j}| / s_j > r`."""
+    out = np.empty(Z.shape[0], dtype=np.bool_)
+    for b in range(Z.shape[0]):
+        m = 0.0
+        for j in range(Z.shape[1]):
+            d = abs(Z[b, j] - zw[j]) / scale[j]
+            if d > m:
+                m = d
+        out[b] = m > r
+    return out
 
 
 class MultiStart:
@@ -231,10 +267,7 @@ class MultiStart:
         lay = problem.layout
         N, H = problem.n_switches, problem.horizon
         zw = np.concatenate((lay.pack_theta(warm.theta), np.asarray(warm.tau, dtype=float) - t0))
-        th_w = zw[: lay.n_theta]
-        lo, hi = problem.params_lower, problem.params_upper
-        lo = np.where(np.isfinite(lo), lo, th_w - 1.0)
-        hi = np.where(np.isfinite(hi), hi, th_w + 1.0)
+        lo, hi, scale = _sampling_box(problem.params_lower, problem.params_upper, zw[: lay.n_theta], N, float(H))
         kinds: list[str] = []
         rows: list[np.ndarray] = []
         if self.mirror is not None:
@@ -252,9 +285,8 @@ class MultiStart:
             rows.append(np.hstack((drawn, s)))
         if not kinds:
             return [], np.zeros((0, lay.size))
-        scale = np.concatenate((np.where(hi > lo, hi - lo, 1.0), np.full(N, H if H > 0 else 1.0)))
         Z = problem.feasible_set(min_first_interval).project_rows(np.vstack(rows))
-        far = np.max(np.abs(Z - zw) / scale, axis=1, initial=0.0) > self.distinct
+        far = _far_from(Z, zw, scale, self.distinct)
         return [kind for kind, keep in zip(kinds, far) if keep], Z[far]
 
     def _cold(self, problem, t0: float) -> np.ndarray:

@@ -196,6 +196,28 @@ def test_seeds_near_the_warm_plan_are_left_out():
     assert len(ms.seeds(P, warm, 0.0, sc.dt)) == 4
 
 
+def test_the_sampling_box_and_the_distance_test_are_the_numpy_formulas():
+    """The seeds' compiled helpers against their NumPy formulas (class docs), compiled and as written."""
+    from sqpbmpc.multistart import _far_from, _sampling_box
+
+    rng = np.random.default_rng(5)
+    for k in range(200):
+        nt, N, H = int(rng.integers(0, 5)), int(rng.integers(0, 3)), float(rng.choice([0.0, 2.0]))
+        lb = np.where(rng.random(nt) < 0.3, -np.inf, rng.uniform(-2.0, 0.0, nt))
+        ub = np.where(rng.random(nt) < 0.3, np.inf, np.where(rng.random(nt) < 0.2, lb, rng.uniform(0.0, 2.0, nt)))
+        th_w = rng.uniform(-1.0, 1.0, nt)
+        lo, hi = np.where(np.isfinite(lb), lb, th_w - 1.0), np.where(np.isfinite(ub), ub, th_w + 1.0)
+        scale = np.concatenate((np.where(hi > lo, hi - lo, 1.0), np.full(N, H if H > 0 else 1.0)))
+        zw = np.concatenate((th_w, np.sort(rng.uniform(0.0, 2.0, N))))
+        Z = zw + rng.choice([0.0, 0.01, 0.5], (6, nt + N)) * rng.normal(size=(6, nt + N))
+        r = float(rng.choice([0.0, 0.05]))
+        far = np.max(np.abs(Z - zw) / scale, axis=1, initial=0.0) > r
+        for box, dist in ((_sampling_box, _far_from), (_sampling_box.py_func, _far_from.py_func)):
+            for got, want in zip(box(lb, ub, th_w, N, H), (lo, hi, scale)):
+                np.testing.assert_array_equal(got, want)
+            np.testing.assert_array_equal(dist(Z, zw, scale, r), far)
+
+
 def test_a_cheaper_seed_that_violates_the_constraints_never_replaces_a_feasible_plan():
     """Feasibility first: a refined seed with a lower cost but a violated nonlinear constraint loses."""
     import dataclasses
