@@ -280,6 +280,43 @@ class FeasibleSet:
         return ok
 
 
+@small_kernel
+def _bounds_and_order_violation(flat, lb, ub, tau, t_lo, t_hi):
+    r"""The largest violation of :math:`lb \le \theta \le ub`, :math:`t_{lo} \le \tau_1 \le .. \le \tau_N \le t_{hi}`.
+
+    ``0.0`` if none (never ``-0.0``), ``inf`` if an entry of ``flat`` or ``tau`` is not finite. The
+    differences are taken in the order of :func:`plan_violation`'s formulas.
+    """
+    for j in range(flat.shape[0]):
+        if not np.isfinite(flat[j]):
+            return np.inf
+    for k in range(tau.shape[0]):
+        if not np.isfinite(tau[k]):
+            return np.inf
+    v = 0.0
+    for j in range(flat.shape[0]):
+        d = lb[j] - flat[j]
+        if d > v:
+            v = d
+    for j in range(flat.shape[0]):
+        d = flat[j] - ub[j]
+        if d > v:
+            v = d
+    N = tau.shape[0]
+    if N:
+        d = t_lo - tau[0]
+        if d > v:
+            v = d
+        d = tau[N - 1] - t_hi
+        if d > v:
+            v = d
+        for k in range(N - 1):
+            d = tau[k] - tau[k + 1]
+            if d > v:
+                v = d
+    return v
+
+
 def plan_violation(problem, t: float, theta, tau, min_first_interval: float = 0.0) -> float:
     r"""Largest violation of a problem's linear constraints by a plan with absolute switch times.
 
@@ -324,13 +361,13 @@ def plan_violation(problem, t: float, theta, tau, min_first_interval: float = 0.
         tau = np.asarray(tau, dtype=float)
     except (TypeError, ValueError):
         return np.inf
-    if tau.shape != (lay.n_switches,) or not (np.isfinite(flat).all() and np.isfinite(tau).all()):
+    if tau.shape != (lay.n_switches,):
         return np.inf
-    v = max(0.0, float(np.max(problem.params_lower - flat, initial=0.0)),
-            float(np.max(flat - problem.params_upper, initial=0.0)))
     H = problem.horizon
-    if tau.size:
-        v = max(v, t + min_first_interval - tau[0], tau[-1] - (t + H), float(np.max(tau[:-1] - tau[1:], initial=0.0)))
+    v = _bounds_and_order_violation(np.ascontiguousarray(flat), problem.params_lower, problem.params_upper,
+                                    np.ascontiguousarray(tau), float(t + min_first_interval), float(t + H))
+    if v == np.inf:  # a parameter or a switch time is not finite
+        return np.inf
     cons = problem.constraints
     for g in cons.groups:
         v = max(v, float(np.max(np.abs(flat[g] - flat[g[0]]))))

@@ -586,6 +586,7 @@ class MPCController:
         self._hessian: np.ndarray | None = None
         self._env: Any = None
         self._tail_answers: list[int] = []
+        self._slots_at: dict[int, tuple[int, ...]] = {}  # window_slots of recent positions (they never change)
         self._position = 0
         self._window = self.problem
         self.steps = 0
@@ -638,7 +639,12 @@ class MPCController:
             something other than an index of ``problem.behaviors``.
         """
         p = self._position if position is None else non_negative_int(position, "position", InvalidArgumentError)
-        return tuple(self._element(p + i) for i in range(self.problem.n_intervals))
+        slots = self._slots_at.get(p)
+        if slots is None:
+            if len(self._slots_at) >= 64:  # positions only grow: keep the recent ones
+                self._slots_at.clear()
+            slots = self._slots_at[p] = tuple(self._element(p + i) for i in range(self.problem.n_intervals))
+        return slots
 
     def window(self, position: int | None = None) -> SwitchedProblem:
         """The problem solved at a position of the behavior string (default :attr:`position`).

@@ -127,7 +127,7 @@ _BACKEND_WARNINGS: tuple[dict, ...] = (
     {"category": UserWarning, "module": r"qpsolvers(\.|$)"},
 )
 
-_NO_RADIUS = np.zeros(0)
+_EMPTY = np.zeros(0)  # no trust radius, no order rows
 _QUIET_STATE = threading.local()  # depth of quiet_backends() contexts entered by this thread
 
 
@@ -409,7 +409,7 @@ class QPSubproblem:
         """``G``, ``h``, ``lb`` and ``ub`` of the QP at the iterate ``z`` (``|d_j| <= radius_j`` if given)."""
         z = np.ascontiguousarray(z, dtype=float)
         h_order, lo, hi = _step_data(z, self.n_theta, self.gaps_mid, self.dlb, self.dub, self.max_step,
-                                     _NO_RADIUS if radius is None else np.ascontiguousarray(radius, dtype=float))
+                                     _EMPTY if radius is None else np.ascontiguousarray(radius, dtype=float))
         parts = [h_order] if self.n_order else []
         if self.up_rows.size:
             parts.append(self.row_hi - self.A[self.up_rows] @ z)
@@ -447,7 +447,7 @@ class QPSubproblem:
         """
         G, h, lo, hi = rhs
         no = self.n_order
-        v, finite = _simple_violation(lo, hi, x, self.n_theta, h[:no] if no else _NO_RADIUS)
+        v, finite = _simple_violation(lo, hi, x, self.n_theta, h[:no] if no else _EMPTY)
         if G is not None and G.shape[0] > no:
             v = max(v, (G[no:] @ x - h[no:]).max())
         if self.A_eq is not None:

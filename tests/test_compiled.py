@@ -105,6 +105,27 @@ def test_grid_and_gradient_kernels_are_numpys_to_the_bit(rng):
             assert finite == bool(np.isfinite(grad).all())
 
 
+def test_bounds_and_order_violation_is_the_numpy_formula(rng):
+    """plan_violation's compiled core against its NumPy formula, compiled and as written."""
+    from sqpbmpc.feasible import _bounds_and_order_violation
+
+    for k in range(300):
+        p, N = int(rng.integers(0, 5)), int(rng.integers(0, 4))
+        flat = rng.uniform(-2.0, 2.0, p)
+        lb = np.where(rng.random(p) < 0.3, -np.inf, rng.uniform(-2.0, 0.5, p))
+        ub = np.where(rng.random(p) < 0.3, np.inf, rng.uniform(-0.5, 2.0, p))
+        t, H, mfi = float(rng.uniform(0.0, 20.0)), 3.0, float(rng.choice([0.0, 0.1]))
+        tau = t + np.sort(rng.uniform(-0.5, 3.5, N)) if k % 3 else t + rng.uniform(-0.5, 3.5, N)
+        want = max(0.0, float(np.max(lb - flat, initial=0.0)), float(np.max(flat - ub, initial=0.0)))
+        if N:
+            want = max(want, t + mfi - tau[0], tau[-1] - (t + H), float(np.max(tau[:-1] - tau[1:], initial=0.0)))
+        if k % 25 == 0 and p:
+            flat[0], want = np.nan, np.inf
+        for fn in (_bounds_and_order_violation, _bounds_and_order_violation.py_func):
+            got = fn(flat, lb, ub, tau, t + mfi, t + H)
+            assert got == want and not np.signbit(got)
+
+
 @pytest.mark.parametrize("n", [0, 1, 2, 3, 4])
 def test_orbit_compiled_matches_plain(n, rng):
     sc, sp = orbit_problem(n), orbit_problem(n, compiled=False)
