@@ -105,7 +105,8 @@ def _interval_grid(z, n_theta, horizon, t0):
 
 def _switch_sum(problem, thetas) -> float:
     """:math:`\\sum_i \\Phi_i(\\theta_{i+1}, \\theta_i)` of one plan (``thetas``: one array per interval)."""
-    return sum(float(c.fun(thetas[i + 1], thetas[i])) for i, c in enumerate(problem.switch_costs))
+    switch = problem.switch_costs
+    return sum(float(c.fun(thetas[i + 1], thetas[i])) for i, c in enumerate(switch)) if switch else 0
 
 
 def end_costs(problem, thetas, x_end: np.ndarray, env: Any, t0: float) -> tuple[float, float]:

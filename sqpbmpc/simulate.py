@@ -256,7 +256,7 @@ class Trajectory:
     @property
     def cost(self) -> float:
         """The total cost :math:`J`."""
-        return float(self.running_cost.sum() + self.switch_cost + self.terminal_cost)
+        return float(np.add.reduce(self.running_cost) + self.switch_cost + self.terminal_cost)  # = .sum(), sooner
 
 
 @dataclass(frozen=True, eq=False)

@@ -263,6 +263,7 @@ class _SQPSolver:
         self.mu = 0.0  # weight of the l1 merit function's constraint term
         self.stationarity = math.inf  # the last measure: chi, or the scaled QP step with general constraints
         self.h = _NONE  # the nonlinear constraints' values at the current iterate
+        self.no_jacobian = np.zeros((0, problem.layout.size))  # their Jacobian when there are none
 
     # ------------------------------------------------------------ evaluation
     def evaluate(self, w: np.ndarray, grad: bool) -> Evaluation:
@@ -303,7 +304,7 @@ class _SQPSolver:
     def constraints_at(self, ev: Evaluation, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """Values :math:`h` (and Jacobian) of the nonlinear constraints at an evaluated point."""
         if not self.nonlinear:
-            return _NONE, np.zeros((0, self.problem.layout.size))
+            return _NONE, self.no_jacobian
         t = time.perf_counter()
         h, Jh = nonlinear_constraints(ev, jacobian=jac)
         self.counters.t_adj += time.perf_counter() - t
