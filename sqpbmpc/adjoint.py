@@ -291,7 +291,7 @@ def cost_gradient(sweep) -> tuple[np.ndarray, Gradient]:
 
 @small_kernel
 def _gradient_vector(gth, gdur):
-    r"""``grad = (gth, gs)`` with :math:`\partial J/\partial s_i = \partial J/\partial h_{i-1} - \partial J/\partial h_i`.
+    r"""``grad = (gth, gs)``, :math:`\partial J/\partial s_i = \partial J/\partial h_{i-1} - \partial J/\partial h_i`.
 
     Returns ``(grad, gs, finite)``: ``grad`` a new array, ``gs`` another, each entry as NumPy's
     ``gdur[:-1] - gdur[1:]``, and whether every entry of ``grad`` is finite.

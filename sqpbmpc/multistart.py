@@ -42,7 +42,6 @@ a plain step.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any, Callable
 
 import numpy as np
@@ -80,7 +79,10 @@ def _sampling_box(lb, ub, th_w, N, H):
 
 @small_kernel
 def _far_from(Z, zw, scale, r):
-    r"""Whether each row :math:`z` of ``Z`` lies farther than ``r`` from ``zw``: :math:`\max_j |z_j - z_{w,j}| / s_j > r`."""
+    r"""Whether each row :math:`z` of ``Z`` lies farther than ``r`` from ``zw``.
+
+    The test :math:`\max_j |z_j - z_{w,j}| / s_j > r` of the class docs, ``s`` the scales.
+    """
     out = np.empty(Z.shape[0], dtype=np.bool_)
     for b in range(Z.shape[0]):
         m = 0.0
@@ -120,8 +122,8 @@ class MultiStart:
         :math:`h \ge 0`: a seed replaces the warm plan only if it lowers the
         cost by more than :math:`h \max(|J_w|, 1)`.
     refine_iter : int, optional
-        Iteration budget of a seed's optimization (default: the step's own
-        ``max_iter``).
+        Iteration budget of a seed's optimization, with or without nonlinear
+        constraints (default: the step's own budgets).
     seed : int, default 0
         Seed of the generator of the sampled plans.
     every : int, default 1
@@ -262,7 +264,8 @@ class MultiStart:
         kinds, Z = self._seed_rows(problem, warm, t0, min_first_interval)
         return list(zip(kinds, Z))
 
-    def _seed_rows(self, problem, warm: SQPResult, t0: float, min_first_interval: float) -> tuple[list[str], np.ndarray]:
+    def _seed_rows(self, problem, warm: SQPResult, t0: float,
+                   min_first_interval: float) -> tuple[list[str], np.ndarray]:
         """:meth:`seeds` as the list of kinds and the array of the plans ``z``, one row each."""
         lay = problem.layout
         N, H = problem.n_switches, problem.horizon
@@ -323,7 +326,7 @@ class MultiStart:
         order = order[: self.refine]
         opts = options or SQPOptions.for_mpc()
         if self.refine_iter is not None:
-            opts = dataclasses.replace(opts, max_iter=max(self.refine_iter, 1))
+            opts = opts.with_budget(max(self.refine_iter, 1))
         lay = problem.layout
         best: tuple[str, SQPResult] | None = None
         for k in order:

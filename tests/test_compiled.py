@@ -95,7 +95,8 @@ def test_grid_and_gradient_kernels_are_numpys_to_the_bit(rng):
         if k % 10 == 0 and N:
             gdur[0] = np.inf if k % 20 else np.nan
         gs = gdur[:-1] - gdur[1:]
-        for fn_grid, fn_grad in ((_interval_grid, _gradient_vector), (_interval_grid.py_func, _gradient_vector.py_func)):
+        plain = (_interval_grid.py_func, _gradient_vector.py_func)
+        for fn_grid, fn_grad in ((_interval_grid, _gradient_vector), plain):
             for got, w in zip(fn_grid(z, nt, H, t0), want):
                 np.testing.assert_array_equal(got, w)
                 np.testing.assert_array_equal(np.signbit(got), np.signbit(w))

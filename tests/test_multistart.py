@@ -201,7 +201,7 @@ def test_the_sampling_box_and_the_distance_test_are_the_numpy_formulas():
     from sqpbmpc.multistart import _far_from, _sampling_box
 
     rng = np.random.default_rng(5)
-    for k in range(200):
+    for _ in range(200):
         nt, N, H = int(rng.integers(0, 5)), int(rng.integers(0, 3)), float(rng.choice([0.0, 2.0]))
         lb = np.where(rng.random(nt) < 0.3, -np.inf, rng.uniform(-2.0, 0.0, nt))
         ub = np.where(rng.random(nt) < 0.3, np.inf, np.where(rng.random(nt) < 0.2, lb, rng.uniform(0.0, 2.0, nt)))
