@@ -122,7 +122,6 @@ problem defined wrongly.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -367,7 +366,7 @@ class MPCController:
     min_first_interval : float or None, optional
         Lower bound on :math:`\\tau_1 - t_0`; ``None`` means ``dt``; ``0`` switches it off.
     max_iter : int, optional
-        Per-step iteration budget (overrides ``options.max_iter``).
+        Per-step iteration budget (overrides ``options.max_iter`` and ``options.max_iter_nonlinear``).
     max_time : float, optional
         Per-step wall-time budget in seconds (overrides ``options.max_time``).
     warm_hessian : bool, default True
@@ -463,8 +462,8 @@ class MPCController:
         if not isinstance(options, SQPOptions):
             raise InvalidArgumentError(f"options must be an SQPOptions, not {type(options).__name__}")
         changes: dict[str, Any] = {}
-        if max_iter is not None:
-            changes["max_iter"] = max_iter
+        if max_iter is not None:  # every budget: with or without nonlinear constraints
+            changes.update(max_iter=max_iter, max_iter_nonlinear=None)
         if max_time is not None:
             changes["max_time"] = max_time
         self.options = options.replace(**changes) if changes else options
@@ -567,7 +566,7 @@ class MPCController:
         slots, first = self._reachable_windows()[0]
         theta, tau = self._initial_plan(first, slots, 0.0)
         try:
-            self._optimize(first, x, 0.0, theta, tau, env, None, dataclasses.replace(self.options, max_iter=2))
+            self._optimize(first, x, 0.0, theta, tau, env, None, self.options.with_budget(2))
         except SQPBMPCError:
             pass
         if self.multistart is not None:  # the first step draws the seeds a step after reset() draws

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field, fields
 from typing import Any, Iterator, Mapping
 
@@ -102,6 +103,9 @@ class SQPOptions:
     hessian_step: float = 1e-5
     #: Eigenvalue floor of the exact Hessian relative to its largest eigenvalue magnitude, in (0, 1].
     hessian_floor: float = 1e-8
+    #: Largest number of SQP iterations of a problem with nonlinear constraints (the trust-region
+    #: iteration), if it should differ from ``max_iter``; ``None``: ``max_iter``. See :meth:`iteration_budget`.
+    max_iter_nonlinear: int | None = None
 
     def __post_init__(self):
         # Checked, not converted: the fields keep the values given.
@@ -117,6 +121,8 @@ class SQPOptions:
             positive_float(self.qp_tol, "SQPOptions.qp_tol (or None)", err, allow_inf=True)
         for name in ("max_iter", "max_backtracks", "max_soc"):
             non_negative_int(getattr(self, name), f"SQPOptions.{name}", err)
+        if self.max_iter_nonlinear is not None:
+            non_negative_int(self.max_iter_nonlinear, "SQPOptions.max_iter_nonlinear (or None)", err)
         if not isinstance(self.qp_options, Mapping):
             raise InvalidArgumentError(f"SQPOptions.qp_options must be a mapping, got {self.qp_options!r}")
         if isinstance(self.qp_fallbacks, str) or not all(isinstance(f, str) for f in self.qp_fallbacks):
@@ -148,9 +154,42 @@ class SQPOptions:
         optimum are not worth iterations. Measured on the reference problems
         (``docs/performance``), this stops after a median of 4 to 6
         iterations with closed-loop costs equal to full convergence within run
-        to run scatter. Any field can be overridden.
+        to run scatter.
+
+        With nonlinear constraints the budget is four times ``max_iter``
+        (``max_iter_nonlinear = 100``) unless given: the trust-region
+        iteration's BFGS needs 25 to 100 iterations in about one step in ten
+        (after a new scan moved the constraints), and a step that stops
+        short of a KKT point is not certified. Measured on the 7 quick
+        constrained closed loops (``sqpbmpc experiment constrained --quick``):
+        converged steps 89 to 96 % with 25 iterations, 98 to 100 % with 100,
+        the median step unchanged (docs/results_constrained). Any field can be
+        overridden; ``max_time`` bounds a step's wall time.
         """
-        return cls(**{"ftol": 1e-5, "max_iter": 25, **changes})
+        merged = {"ftol": 1e-5, "max_iter": 25, **changes}
+        n = merged["max_iter"]
+        merged.setdefault("max_iter_nonlinear",
+                          4 * int(n) if isinstance(n, numbers.Integral) and not isinstance(n, bool) else None)
+        return cls(**merged)
+
+    def iteration_budget(self, nonlinear: bool) -> int:
+        """The iteration budget of a solve.
+
+        Parameters
+        ----------
+        nonlinear : bool
+            Whether the problem has nonlinear constraints (the trust-region iteration).
+
+        Returns
+        -------
+        int
+            ``max_iter_nonlinear`` if ``nonlinear`` and it is set, else ``max_iter``.
+        """
+        return self.max_iter if not nonlinear or self.max_iter_nonlinear is None else self.max_iter_nonlinear
+
+    def with_budget(self, max_iter: int) -> "SQPOptions":
+        """A copy whose every iteration budget is ``max_iter``: ``max_iter`` set, ``max_iter_nonlinear`` cleared."""
+        return self.replace(max_iter=max_iter, max_iter_nonlinear=None)
 
     def replace(self, **changes) -> "SQPOptions":
         """A copy with some fields changed."""

@@ -20,7 +20,7 @@ class SQPStatus(IntEnum):
     CONVERGED = 0
     #: Converged: the accepted step is below ``step_tol``.
     SMALL_STEP = 1
-    #: Stopped: the iteration budget ``max_iter`` was reached.
+    #: Stopped: the iteration budget was reached (``max_iter``; ``max_iter_nonlinear`` with nonlinear constraints).
     MAX_ITER = 2
     #: Stopped: the time budget ``max_time`` was reached.
     MAX_TIME = 3
@@ -54,7 +54,7 @@ STATUS_MESSAGES: dict[int, str] = {
     SQPStatus.SMALL_STEP: "converged: step below step_tol",
     SQPStatus.SMALL_DECREASE: "converged: relative cost decrease below ftol",
     SQPStatus.INFEASIBLE_START: "failed: the initial plan could not be made to meet the linear constraints",
-    SQPStatus.MAX_ITER: "stopped: iteration budget max_iter reached",
+    SQPStatus.MAX_ITER: "stopped: iteration budget reached",
     SQPStatus.MAX_TIME: "stopped: time budget max_time reached",
     SQPStatus.CALLBACK: "stopped by the callback",
     SQPStatus.NO_DESCENT: "stopped: no descent step found (line search and gradient step, or trust region, failed)",

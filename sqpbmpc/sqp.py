@@ -786,7 +786,7 @@ class _SQPSolver:
         note = ""
         nit = 0
         lam = None
-        while nit < options.max_iter:
+        while nit < options.iteration_budget(True):
             g = ev.grad
             assert g is not None  # every iterate is evaluated with its gradient
             if time.perf_counter() - self.t_start >= options.max_time:

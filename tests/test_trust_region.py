@@ -6,7 +6,16 @@ import numpy as np
 import pytest
 from sqpbmpc.problems import navigation_problem, orbit_problem
 
-from sqpbmpc import Behavior, SQPOptions, SQPStatus, SwitchedProblem, TerminalConstraint, solve_sqp
+from sqpbmpc import (
+    Behavior,
+    InvalidArgumentError,
+    MPCController,
+    SQPOptions,
+    SQPStatus,
+    SwitchedProblem,
+    TerminalConstraint,
+    solve_sqp,
+)
 from sqpbmpc.experiments.variants import variant
 
 
@@ -52,6 +61,35 @@ def test_an_unreachable_constraint_is_reported_locally_infeasible():
     assert res.status == SQPStatus.LOCALLY_INFEASIBLE and not res.success, res
     assert res.theta[0][0] == pytest.approx(1.0) and res.constraint_violation == pytest.approx(9.0)
     assert "locally infeasible" in res.message
+
+
+def test_the_iteration_budget_of_nonlinear_constraints_is_its_own():
+    """max_iter_nonlinear caps the trust-region iteration only; None leaves max_iter in charge."""
+    sc = orbit_problem(2)
+    hard = sc.problem.with_constraints(*variant("orbit", "goal region").build(sc))
+    args = (sc.x0, 0.0, sc.theta0, sc.initial_tau())
+    capped = solve_sqp(hard, *args, options=SQPOptions(max_iter=200, max_iter_nonlinear=3))
+    assert capped.status == SQPStatus.MAX_ITER and capped.nit == 3 and "iteration budget" in capped.message
+    assert solve_sqp(hard, *args, options=SQPOptions(max_iter=3)).nit == 3
+    free = solve_sqp(sc.problem, *args, options=SQPOptions(max_iter=200, max_iter_nonlinear=3))
+    assert free.success and free.nit > 3  # no nonlinear constraints: max_iter's budget
+
+
+def test_the_mpc_settings_give_nonlinear_constraints_four_times_the_iterations():
+    mpc = SQPOptions.for_mpc()
+    assert (mpc.max_iter, mpc.max_iter_nonlinear) == (25, 100)
+    assert (mpc.iteration_budget(False), mpc.iteration_budget(True)) == (25, 100)
+    assert SQPOptions.for_mpc(max_iter=np.int64(10)).max_iter_nonlinear == 40
+    assert SQPOptions.for_mpc(max_iter_nonlinear=7).iteration_budget(True) == 7
+    both = mpc.with_budget(5)
+    assert (both.iteration_budget(False), both.iteration_budget(True)) == (5, 5)
+    assert SQPOptions().iteration_budget(True) == 200
+    sc = orbit_problem(1)
+    ctl = MPCController(sc.problem, sc.dt, max_iter=6)
+    assert (ctl.options.iteration_budget(False), ctl.options.iteration_budget(True)) == (6, 6)
+    for bad in (-1, 2.5, "10"):
+        with pytest.raises(InvalidArgumentError, match="max_iter_nonlinear"):
+            SQPOptions(max_iter_nonlinear=bad)
 
 
 @pytest.mark.parametrize("N", [1, 2, 3])

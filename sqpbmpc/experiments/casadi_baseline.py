@@ -401,8 +401,9 @@ class CasadiStepSolver:
     min_first_interval : float
         :math:`s_{\\min}`, the smallest first interval.
     options : SQPOptions, optional
-        ``tol``, ``max_iter`` and ``max_time`` become IPOPT's ``tol``, ``max_iter`` and
-        ``max_wall_time``.
+        ``tol``, the iteration budget (:meth:`~sqpbmpc.SQPOptions.iteration_budget`: ``max_iter``, or
+        ``max_iter_nonlinear`` with nonlinear constraints) and ``max_time`` become IPOPT's ``tol``,
+        ``max_iter`` and ``max_wall_time``.
     ipopt_options : mapping, optional
         Further IPOPT options (they override the defaults), e.g.
         ``{"hessian_approximation": "limited-memory"}``.
@@ -420,7 +421,7 @@ class CasadiStepSolver:
         lay = P.layout
         nt, N, n, H = lay.n_theta, P.n_switches, lay.size, P.horizon
         self.min_first_interval = float(min_first_interval) if N else 0.0
-        self.max_iter = int(options.max_iter)
+        self.max_iter = int(options.iteration_budget(bool(P.constraints.nonlinear)))
         z = ca.SX.sym("z", n)
         x0 = ca.SX.sym("x0", self.model.n_state)
         t0 = ca.SX.sym("t0")
@@ -448,7 +449,7 @@ class CasadiStepSolver:
         par = ca.vertcat(x0, t0, envp)
         self._cost = ca.Function("J", [z, par], [J])
         self._nonlinear = ca.Function("h", [z, par], [ca.vertcat(*h) if h else ca.SX(0, 1)])
-        ipopt = {"print_level": 0, "sb": "yes", "tol": float(options.tol), "max_iter": int(options.max_iter)}
+        ipopt = {"print_level": 0, "sb": "yes", "tol": float(options.tol), "max_iter": self.max_iter}
         if math.isfinite(options.max_time):
             ipopt["max_wall_time"] = float(options.max_time)
         if cs.nonlinear:
@@ -570,7 +571,7 @@ class CasadiIpopt(OuterMethod):
     def solver(self, min_first_interval: float, options: SQPOptions | None = None) -> CasadiStepSolver:
         """The NLP of a step with this first-interval minimum (built at the first request)."""
         opt = self.options or options or SQPOptions.for_mpc()
-        key = (float(min_first_interval), opt.tol, opt.max_iter, opt.max_time)
+        key = (float(min_first_interval), opt.tol, opt.max_iter, opt.max_iter_nonlinear, opt.max_time)
         solver = self._solvers.get(key)
         if solver is None:
             solver = self._solvers[key] = CasadiStepSolver(self.scenario, min_first_interval, opt,

@@ -177,7 +177,10 @@ def _report(rows, figs, quick, qp_solver, wall, casadi: bool | None = None) -> R
                 "violation` is the largest violation of an applied plan, at its nodes. `min sensed distance` "
                 "is the robot's smallest distance, over the steps, to the surface its own scan saw (what the clearance "
                 "constraint constrains); `min clearance` is to the true obstacles. `converged` is the fraction "
-                "of steps whose SQP met a convergence test; `step vs baseline` is the median step time over "
+                "of steps whose SQP met a convergence test within the step's iteration budget "
+                f"({DEFAULT_MPC_OPTIONS.iteration_budget(False)} iterations, "
+                f"{DEFAULT_MPC_OPTIONS.iteration_budget(True)} with nonlinear constraints: "
+                "`SQPOptions.for_mpc`); `step vs baseline` is the median step time over "
                 "that of the baseline variant of the same closed loop, measured in this run.")
     steps = step_vs_baseline(rows)
     R.table(["case", "variant", "closed-loop cost", "vs baseline", "success", "collision", "min clearance (m)",
