@@ -45,7 +45,12 @@ zero-length interval, the scaling symmetry of the orbit field) see
 zero. To keep the QP well conditioned for every backend, the eigenvalues of
 the updated matrix are floored at :math:`\lambda_{\max} / \kappa_{\max}`
 (``max_condition``); the matrix is reset to the scaled diagonal only when an
-update is not finite.
+update is not finite. The eigendecomposition is skipped when a Cholesky
+factorization of :math:`B - c I`, :math:`c = 2 \operatorname{tr}(B) / \kappa_{\max}`,
+succeeds: then every eigenvalue exceeds twice the floor, beyond the rounding
+of either method, and the floor would leave :math:`B` as it is (for
+:math:`n^2 \kappa_{\max} \le 10^{13}`, where the floor lies well above that
+rounding).
 
 The exact Hessian
 -----------------
@@ -167,6 +172,28 @@ def _damped_update(B, s, y, eta, max_condition):
     Bn = 0.5 * (Bn + Bn.T)
     if not np.all(np.isfinite(Bn)):
         return B, _RESET
+    n = Bn.shape[0]
+    c = 2.0 * np.trace(Bn) / max_condition
+    if c > 0.0 and n * n * max_condition <= 1e13:
+        # A Cholesky factorization of Bn - c I proves every eigenvalue above c >= 2 lambda_max / max_condition,
+        # twice the floor, beyond the rounding of either method: eigh would leave Bn as it is. Skip it.
+        L = np.zeros((n, n))
+        definite = True
+        for j in range(n):
+            d = Bn[j, j] - c
+            for k in range(j):
+                d -= L[j, k] * L[j, k]
+            if not d > 0.0:
+                definite = False
+                break
+            L[j, j] = np.sqrt(d)
+            for i in range(j + 1, n):
+                e = Bn[i, j]
+                for k in range(j):
+                    e -= L[i, k] * L[j, k]
+                L[i, j] = e / L[j, j]
+        if definite:
+            return Bn, code
     lam, V = np.linalg.eigh(Bn)
     floor = lam[-1] / max_condition
     if lam[0] < floor:

@@ -137,6 +137,45 @@ def test_floor_raises_small_eigenvalues_to_lambda_max_over_max_condition(rng):
     assert G.n_floored == 0 and lam_g[-1] / lam_g[0] > 1e4
 
 
+def _floored_by_eigh(Bn, max_condition):
+    """The eigenvalue floor as the module documents it, always by eigh (the reference of the shortcut)."""
+    lam, V = np.linalg.eigh(Bn)
+    floor = lam[-1] / max_condition
+    if lam[0] < floor:
+        Bn = (V * np.maximum(lam, floor)) @ V.T
+        return 0.5 * (Bn + Bn.T), True
+    return Bn, False
+
+
+@pytest.mark.parametrize("max_condition", [1e3, 1e8])
+def test_the_floor_is_eighs_whether_or_not_a_cholesky_test_skips_it(max_condition, rng):
+    """Updates that need the floor, that do not, and that sit next to it: eigh's matrix to the bit, both paths."""
+    from sqpbmpc.hessian import _FLOORED, _damped_update
+
+    cases = skipped = 0
+    for k in range(300):
+        n = int(rng.integers(2, 9))
+        Q = np.linalg.qr(rng.normal(size=(n, n)))[0]
+        lam = np.exp(rng.uniform(-2.0, 2.0, n))
+        lam[: int(rng.integers(0, n))] = lam.max() / max_condition * rng.choice([0.5, 1.0, 1.0 + 1e-9, 3.0])
+        B = (Q * lam) @ Q.T
+        B = 0.5 * (B + B.T)
+        s = rng.normal(size=n)
+        y = B @ s * rng.choice([1.0, 0.0, 1e-3]) + (0.0 if k % 2 else 1e-3 * rng.normal(size=n))
+        for fn in (_damped_update, _damped_update.py_func):
+            got, code = fn(B, s, y, 0.2, max_condition)
+            if code < 0:
+                continue
+            # The update before the floor, as the kernel forms it (floor-free: a condition bound of 1e300).
+            Bn, code_free = _damped_update.py_func(B, s, y, 0.2, 1e300)
+            want, floored = _floored_by_eigh(Bn, max_condition)
+            np.testing.assert_array_equal(got, want)
+            assert bool(code & _FLOORED) == floored and code & ~_FLOORED == code_free
+            cases += 1
+            skipped += not floored
+    assert cases > 400 and 50 < skipped < cases  # both paths ran
+
+
 @pytest.mark.parametrize("s, y", [
     ([1.0, 2.0, 3.0], [np.nan, 0.0, 1.0]),
     ([1.0, 2.0, 3.0], [np.inf, 0.0, 1.0]),
