@@ -105,20 +105,21 @@ def _interval_grid(z, n_theta, horizon, t0):
 
 def _switch_sum(problem, thetas) -> float:
     """:math:`\\sum_i \\Phi_i(\\theta_{i+1}, \\theta_i)` of one plan (``thetas``: one array per interval)."""
-    switch = problem.switch_costs
-    return sum(float(c.fun(thetas[i + 1], thetas[i])) for i, c in enumerate(switch)) if switch else 0
+    return sum(float(c.fun(thetas[i + 1], thetas[i])) for i, c in enumerate(problem.switch_costs))
 
 
-def end_costs(problem, thetas, x_end: np.ndarray, env: Any, t0: float) -> tuple[float, float]:
+def end_costs(problem, th: np.ndarray, x_end: np.ndarray, env: Any, t0: float) -> tuple[float, float]:
     r"""The switch costs :math:`\sum_i \Phi_i(\theta_{i+1}, \theta_i)` and the terminal cost :math:`\Psi`.
 
-    :math:`\Psi` is evaluated at the plan's final state :math:`x(t_0 + \Delta)`.
+    ``th`` holds all parameters, concatenated (split into intervals only if
+    there are switch costs). :math:`\Psi` is evaluated at the plan's final
+    state :math:`x(t_0 + \Delta)`.
 
     A terminal cost that is ``time_dependent`` gets the end of the horizon,
     :math:`t_0 + \Delta`. Used by :func:`evaluate`; :func:`end_costs_rows` is
     the same for many plans.
     """
-    phi = _switch_sum(problem, thetas)
+    phi = _switch_sum(problem, problem.layout.theta_views(th)) if problem.switch_costs else 0
     terminal = problem.terminal_cost
     if getattr(terminal, "time_dependent", False):
         return phi, float(terminal.fun(x_end, env, t0 + problem.horizon))
@@ -139,7 +140,7 @@ def end_costs_rows(problem, Theta: np.ndarray, X_end: np.ndarray, env: Any, t0: 
     if not problem.switch_costs:
         return 0, psi
     lay = problem.layout
-    phi = np.array([_switch_sum(problem, lay.unpack_theta(th)) for th in Theta], dtype=float)
+    phi = np.array([_switch_sum(problem, lay.theta_views(th)) for th in Theta], dtype=float)
     return phi, psi
 
 
@@ -204,7 +205,7 @@ def evaluate(problem, x0: np.ndarray, t0: float, z: np.ndarray, env: Any = None,
             interval=i,
             time=t_bad,
         )
-    phi, psi = end_costs(problem, lay.theta_views(th) if problem.switch_costs else (), xs[-1], env, t0)
+    phi, psi = end_costs(problem, th, xs[-1], env, t0)
     if not (math.isfinite(phi) and math.isfinite(psi)):
         raise SimulationError(
             f"the {'switch' if not math.isfinite(phi) else 'terminal'} cost is not finite",

@@ -490,7 +490,6 @@ class MPCController:
         start = mid if theta0 is None else np.clip(problem.validate_theta(theta0), lb, ub)
         self._theta_init = problem.layout.unpack_theta(start)
         self._cold_plans: dict[tuple, np.ndarray] = {}  # relative cold plans by (slots, min_first_interval)
-        self._slot_windows: dict[tuple, SwitchedProblem] = {}  # problem.window(slots) by slots
         if multistart is not None and not isinstance(multistart, MultiStart):
             raise InvalidArgumentError(f"multistart must be a MultiStart, not {type(multistart).__name__}")
         #: The controller's :class:`~sqpbmpc.MultiStart` (a copy of the one given), or ``None``.
@@ -652,14 +651,7 @@ class MPCController:
         :meth:`window_slots`; the controller's problem itself for a string of
         one behavior.
         """
-        return self._window_of(self.window_slots(position))
-
-    def _window_of(self, slots: tuple[int, ...]) -> SwitchedProblem:
-        """``problem.window(slots)`` of slots from :meth:`window_slots`, looked up once per string."""
-        window = self._slot_windows.get(slots)
-        if window is None:
-            window = self._slot_windows[slots] = self.problem.window(slots)
-        return window
+        return self.problem.window(self.window_slots(position))
 
     def position_at(self, t: float) -> int:
         """The position the plan at ``t`` starts from: :attr:`position` plus the last plan's switch times ``<= t``."""
@@ -672,7 +664,7 @@ class MPCController:
         windows: list[tuple[tuple[int, ...], SwitchedProblem]] = []
         for p in range(self.problem.n_intervals if isinstance(self.tail, str) else 1):
             slots = self.window_slots(p)
-            w = self._window_of(slots)
+            w = self.problem.window(slots)
             if not any(w is v for _, v in windows):
                 windows.append((slots, w))
         return windows
@@ -688,7 +680,7 @@ class MPCController:
         before the first successful step.
         """
         slots = self.window_slots(self.position_at(t))
-        return self._initial_plan(self._window_of(slots), slots, t)
+        return self._initial_plan(self.problem.window(slots), slots, t)
 
     def _initial_plan(self, window: SwitchedProblem, slots: tuple[int, ...], t: float) -> tuple[list, np.ndarray]:
         """The cold-start plan of ``window``, whose intervals are the problem's intervals ``slots``.
@@ -725,13 +717,13 @@ class MPCController:
         """``(position, slots, window, theta, tau, hessian)`` of the plan at ``t`` (see :meth:`shifted_plan`)."""
         if self._theta is None or self._tau is None:  # both set by the first step
             slots = self.window_slots()
-            window = self._window_of(slots)
+            window = self.problem.window(slots)
             return (self._position, slots, window, *self._initial_plan(window, slots, t), None)
         N = self.problem.n_switches
         k = int(np.searchsorted(self._tau, t, side="right"))
         position = self._position + k
         slots = self.window_slots(position)
-        window = self._window_of(slots)
+        window = self.problem.window(slots)
         kind, old = self.problem.interval_classes, self.window_slots()
         theta: list = []
         for i in range(N + 1):

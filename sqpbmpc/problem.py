@@ -569,6 +569,7 @@ class SwitchedProblem:
         self._costs_probed: set[int] = set()
         self._feasible_sets: dict = {}
         self._windows: dict = {}
+        self._window_of: dict = {}  # window(slots) by the validated slots, for repeated requests
         lb, ub = self._declared
         kinds: dict = {}
         self._classes = tuple(kinds.setdefault((b, c, lb[o:e].tobytes(), ub[o:e].tobytes()), i) for i, (b, c, o, e)
@@ -783,6 +784,10 @@ class SwitchedProblem:
             shared index beyond an interval's parameters, a general row of
             another width).
         """
+        if type(slots) is tuple and all(type(s) is int for s in slots):
+            hit = self._window_of.get(slots)
+            if hit is not None:
+                return hit
         M = self.n_intervals
         try:
             slots = tuple(slots)
@@ -794,11 +799,10 @@ class SwitchedProblem:
         if max(slots) >= M:
             raise InvalidArgumentError(f"slots must be interval indices in 0..{M - 1}, got {list(slots)}")
         key = self._window_key(slots)
-        if key == self._window_key(range(M)):
-            return self
-        win = self._windows.get(key)
+        win: SwitchedProblem | None = self if key == self._window_key(range(M)) else self._windows.get(key)
         if win is None:
             win = self._windows[key] = self._make_window(slots)
+        self._window_of[slots] = win
         return win
 
     def _switch_into(self, j: int) -> SwitchCost | None:

@@ -300,6 +300,17 @@ def test_window_constraints_keep_their_places_in_the_horizon():
 def test_window_slots_are_validated(slots, match):
     with pytest.raises(InvalidArgumentError, match=match):
         updown([UP, DOWN]).window(slots)
+    P = updown([UP, DOWN])
+    P.window((0, 1)), P.window((0, 0))  # remembered: bad slots that compare equal to them still fail
+    with pytest.raises(InvalidArgumentError, match=match):
+        P.window(slots)
+
+
+def test_a_window_asked_again_is_the_same_object_however_its_slots_are_given():
+    P = updown([UP, DOWN])
+    W = P.window((1, 0))
+    assert P.window([1, 0]) is W and P.window((np.int64(1), 0)) is W and P.window((1, 0)) is W
+    assert P.window((0, 1)) is P
 
 
 # ----------------------------------------------------------------------------- compiled windows
