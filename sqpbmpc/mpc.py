@@ -461,12 +461,11 @@ class MPCController:
         options = SQPOptions.for_mpc() if options is None else options
         if not isinstance(options, SQPOptions):
             raise InvalidArgumentError(f"options must be an SQPOptions, not {type(options).__name__}")
-        changes: dict[str, Any] = {}
         if max_iter is not None:  # every budget: with or without nonlinear constraints
-            changes.update(max_iter=max_iter, max_iter_nonlinear=None)
+            options = options.with_budget(max_iter)
         if max_time is not None:
-            changes["max_time"] = max_time
-        self.options = options.replace(**changes) if changes else options
+            options = options.replace(max_time=max_time)
+        self.options = options
         self.problem = problem
         self.dt = dt
         self.qp_solver = qp_solver
