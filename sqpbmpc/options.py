@@ -103,6 +103,10 @@ class SQPOptions:
     hessian_step: float = 1e-5
     #: Eigenvalue floor of the exact Hessian relative to its largest eigenvalue magnitude, in (0, 1].
     hessian_floor: float = 1e-8
+    #: With ``hessian="bfgs"``: after this many iterations without convergence the QP's matrix becomes the
+    #: exact Hessian (as ``hessian="exact"``) for the rest of the solve; ``None``: BFGS throughout.
+    #: BFGS picks the basin, the exact Hessian finishes it (:mod:`sqpbmpc.sqp`); :meth:`for_mpc` sets ``None``.
+    exact_after: int | None = 30
     #: Largest number of SQP iterations of a problem with nonlinear constraints (the trust-region
     #: iteration), if it should differ from ``max_iter``; ``None``: ``max_iter``. See :meth:`iteration_budget`.
     max_iter_nonlinear: int | None = None
@@ -123,6 +127,8 @@ class SQPOptions:
             non_negative_int(getattr(self, name), f"SQPOptions.{name}", err)
         if self.max_iter_nonlinear is not None:
             non_negative_int(self.max_iter_nonlinear, "SQPOptions.max_iter_nonlinear (or None)", err)
+        if self.exact_after is not None:
+            non_negative_int(self.exact_after, "SQPOptions.exact_after (or None)", err)
         if not isinstance(self.qp_options, Mapping):
             raise InvalidArgumentError(f"SQPOptions.qp_options must be a mapping, got {self.qp_options!r}")
         if isinstance(self.qp_fallbacks, str) or not all(isinstance(f, str) for f in self.qp_fallbacks):
@@ -163,10 +169,12 @@ class SQPOptions:
         short of a KKT point is not certified. Measured on the 7 quick
         constrained closed loops (``sqpbmpc experiment constrained --quick``):
         converged steps 89 to 96 % with 25 iterations, 98 to 100 % with 100,
-        the median step unchanged (docs/results_constrained). Any field can be
-        overridden; ``max_time`` bounds a step's wall time.
+        the median step unchanged (docs/results_constrained). BFGS
+        throughout (``exact_after = None``): an exact Hessian's :math:`2 \\dim z`
+        gradients per iteration are not worth a real-time step. Any field can
+        be overridden; ``max_time`` bounds a step's wall time.
         """
-        merged = {"ftol": 1e-5, "max_iter": 25, **changes}
+        merged = {"ftol": 1e-5, "max_iter": 25, "exact_after": None, **changes}
         n = merged["max_iter"]
         merged.setdefault("max_iter_nonlinear",
                           4 * int(n) if isinstance(n, numbers.Integral) and not isinstance(n, bool) else None)

@@ -16,6 +16,13 @@ Each iteration
    (:class:`~sqpbmpc.hessian.ExactHessian`, :math:`2 \dim z` gradient
    evaluations per iteration, counted in ``nfev`` and ``njev``).
 
+   By default (``SQPOptions.exact_after = 30``) a BFGS solve that has not
+   converged after 30 iterations goes on with the exact Hessian: BFGS's
+   first iterations choose the basin at one gradient each, and where it then
+   crawls along a curved valley (orbit with three switches: 150 to 180
+   iterations), Newton-like steps finish in 10 to 45 more, at the same local
+   minimum in every measured case (``docs/convergence``).
+
 It stops when the projected-gradient norm
 
 .. math::
@@ -369,6 +376,20 @@ class _SQPSolver:
         if not ok:
             self.counters.fallbacks.append("hessian")
 
+    def newton_phase(self, nit: int) -> bool:
+        """Whether the BFGS matrix gives way to the exact Hessian now: ``options.exact_after`` iterations done.
+
+        Called at the top of each iteration while the matrix is BFGS's; on ``True`` the exact Hessian
+        (:class:`~sqpbmpc.hessian.ExactHessian`) becomes the QP's matrix. The line search hands back to BFGS
+        for good when an exact step gives no descent (near the solution, where the steps fall below the
+        QP's resolution).
+        """
+        options = self.options
+        if nit != options.exact_after:
+            return False
+        self.curvature = ExactHessian(self.problem.variable_scale, options.hessian_step, options.hessian_floor)
+        return True
+
     def merit(self, ev: Evaluation, hv: np.ndarray) -> float:
         r"""The l1 merit function :math:`M = J + \mu \sum_j \max(0, h_j)` (just :math:`J` without constraints)."""
         return ev.fun + self.mu * _l1_violation(hv) if hv.size else ev.fun
@@ -575,6 +596,7 @@ class _SQPSolver:
         while nit < options.max_iter:
             g = ev.grad
             assert g is not None  # every iterate is evaluated with its gradient
+            exact = exact or self.newton_phase(nit)
             if not (has_rows or nonlinear):
                 self.stationarity = self.chi(z, g)
                 if self.stationarity <= options.tol:
@@ -611,6 +633,9 @@ class _SQPSolver:
                     break
                 # The QP step failed or gave no decrease: the projected-gradient step.
                 cnt.no_descent_steps += step_qp is not None
+                if exact and options.hessian != "exact":
+                    # The Newton phase's steps are below the QP's resolution here: BFGS again, for good.
+                    self.curvature, exact = bfgs, False
                 accepted = self.gradient_step(z, g, phi0)
                 if accepted is None:
                     status = SQPStatus.NO_DESCENT
@@ -789,6 +814,7 @@ class _SQPSolver:
         while nit < options.iteration_budget(True):
             g = ev.grad
             assert g is not None  # every iterate is evaluated with its gradient
+            exact = exact or self.newton_phase(nit)
             if time.perf_counter() - self.t_start >= options.max_time:
                 status = SQPStatus.MAX_TIME
                 break

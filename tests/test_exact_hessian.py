@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import sympy as sp
-from sqpbmpc.problems import fishing_problem
+from sqpbmpc.problems import fishing_problem, orbit_problem
 
 import sqpbmpc
 from sqpbmpc import InvalidArgumentError, SQPOptions, solve_sqp
 from sqpbmpc.adjoint import nonlinear_constraints
+from sqpbmpc.experiments.variants import variant
 from sqpbmpc.hessian import ExactHessian, central_difference_hessian, convexify, convexify_on_subspaces, pressed_bounds
 from sqpbmpc.sqp import _SQPSolver
 
@@ -173,7 +174,7 @@ def test_bounds_and_rows_that_bind_are_passed_as_normals(monkeypatch):
 def test_exact_hessian_reaches_the_fishing_optimum_in_fewer_iterations_than_bfgs():
     sc = fishing_problem()
     start = (sc.problem, sc.x0, 0.0, sc.theta0, sc.initial_tau())
-    bfgs = solve_sqp(*start)
+    bfgs = solve_sqp(*start, options=SQPOptions(exact_after=None))
     exact = solve_sqp(*start, options=SQPOptions(hessian="exact"))
     assert exact.success and bfgs.success
     assert exact.fun == pytest.approx(1.3453, abs=2e-5)  # SwitchTimeOpt.jl's optimum, on this grid
@@ -185,6 +186,37 @@ def test_exact_hessian_reaches_the_fishing_optimum_in_fewer_iterations_than_bfgs
     assert bfgs.njev == 1 + bfgs.nit
     B = exact.hessian
     assert np.array_equal(B, B.T) and np.linalg.eigvalsh(B)[0] > 0.0
+
+
+def test_the_default_finishes_bfgs_basin_with_the_exact_hessian():
+    """BFGS for exact_after iterations, then the exact Hessian: BFGS's minimum, in fewer iterations."""
+    sc = fishing_problem()
+    start = (sc.problem, sc.x0, 0.0, sc.theta0, sc.initial_tau())
+    bfgs = solve_sqp(*start, options=SQPOptions(exact_after=None))
+    for k in (10, 30):
+        hybrid = solve_sqp(*start, options=SQPOptions(exact_after=k))
+        assert hybrid.success, hybrid
+        assert hybrid.fun == pytest.approx(bfgs.fun, abs=1e-7)  # the basin BFGS chose
+        assert np.allclose(hybrid.tau[:6], bfgs.tau[:6], atol=1e-4)  # (tau_7 = tau_8 may sit anywhere)
+        assert k < hybrid.nit < bfgs.nit
+        n = sc.problem.layout.size
+        assert hybrid.njev == 1 + hybrid.nit + 2 * n * (hybrid.nit - k)  # 2 dim(z) gradients per exact iteration
+    assert SQPOptions().exact_after == 30
+    # Never switching, or a switch after the solve has ended, is BFGS to the bit.
+    late = solve_sqp(*start, options=SQPOptions(exact_after=bfgs.nit + 1))
+    assert np.array_equal(late.z, bfgs.z) and late.nit == bfgs.nit
+
+
+def test_the_switch_to_the_exact_hessian_also_serves_the_trust_region():
+    sc = orbit_problem(2)
+    P = sc.problem.with_constraints(*variant("orbit", "goal region").build(sc))
+    start = (P, sc.x0, 0.0, sc.theta0, sc.initial_tau(), sc.sense(sc.x0))
+    bfgs = solve_sqp(*start, options=SQPOptions(exact_after=None))
+    hybrid = solve_sqp(*start)
+    assert bfgs.success and hybrid.success
+    assert hybrid.fun == pytest.approx(bfgs.fun, abs=1e-6)
+    assert hybrid.nit < bfgs.nit
+    assert hybrid.constraint_violation <= 1e-6
 
 
 def test_a_difference_point_that_cannot_be_simulated_keeps_the_previous_matrix():
@@ -203,7 +235,9 @@ def test_a_difference_point_that_cannot_be_simulated_keeps_the_previous_matrix()
 
 @pytest.mark.parametrize("bad", [dict(hessian="newton"), dict(hessian="BFGS"), dict(hessian=None),
                                  dict(hessian_step=0.0), dict(hessian_step=1.0), dict(hessian_step=np.nan),
-                                 dict(hessian_floor=0.0), dict(hessian_floor=1.5), dict(hessian_floor="1e-8")])
+                                 dict(hessian_floor=0.0), dict(hessian_floor=1.5), dict(hessian_floor="1e-8"),
+                                 dict(exact_after=-1), dict(exact_after=2.5), dict(exact_after="30"),
+                                 dict(exact_after=True)])
 def test_options_are_validated(bad):
     with pytest.raises(InvalidArgumentError) as info:
         SQPOptions(**bad)
@@ -214,5 +248,8 @@ def test_options_are_validated(bad):
 
 def test_default_is_bfgs_and_exact_is_a_replace_away():
     assert SQPOptions().hessian == "bfgs"
+    assert SQPOptions.for_mpc().exact_after is None  # real-time steps: BFGS throughout
+    assert SQPOptions.for_mpc(exact_after=5).exact_after == 5
+    assert SQPOptions(exact_after=None).exact_after is None
     opts = SQPOptions().replace(hessian="exact", hessian_step=1e-4, hessian_floor=1e-6)
     assert (opts.hessian, opts.hessian_step, opts.hessian_floor) == ("exact", 1e-4, 1e-6)
