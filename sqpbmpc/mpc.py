@@ -68,7 +68,26 @@ exactly before it is returned. Faults on the way are recovered and reported in
 4. If that fails too, or a returned plan is not finite and feasible (a guard
    that should never fire), the previous plan, shifted to the new horizon, is
    held (``status = "held"``); before the first success that is the initial plan.
-5. A problem with nonlinear constraints (:class:`~sqpbmpc.TerminalConstraint`,
+5. *Restart from the safe plan* (``safe_restart``, on by default). With
+   nonlinear constraints and a ``safe_plan``, a result that is not
+   *certified*, a convergence test met (:attr:`SQPResult.success
+   <sqpbmpc.SQPResult.success>`) by a plan within the SQP's
+   ``constraint_tol``, has the optimizer run once more, cold (no Hessian,
+   a fresh iteration budget, what is left of ``max_time``), from the plan of
+   ``safe_plan(x, t, env)`` if that plan meets the constraints (checked as in
+   item 6). A warm start that a new scan has put through an obstacle is a
+   trap for any local method: the violation's gradient vanishes where the
+   plan crosses the sensed surface, and the SQP ends locally infeasible or
+   on its budget; from the safe plan, feasible by construction, it stays in
+   the feasible set. The step applies the restart's result if it is
+   certified and the first is not, else by the rule of
+   :func:`~sqpbmpc.multistart.better_result` (feasibility, then cost or
+   violation); the fault ``"safe-restart"`` and the message say which.
+   On the navigation problem with the hard clearance in place of the
+   obstacle cost, over 8 starts per environment, the converged steps rose
+   from 97.8 to 99.2 % (forest) and from 97.6 to 99.3 % (zigzag), 99.9 % in
+   the gap either way, with up to 2 % of the steps restarted (docs/reliability).
+6. A problem with nonlinear constraints (:class:`~sqpbmpc.TerminalConstraint`,
    :class:`~sqpbmpc.PathConstraint`) has them checked at the plan about to be
    applied (the optimizer's or the held one), simulated from ``x`` at ``t``
    with the step's sensor data (after ``env_filter``; the last accepted data
@@ -134,7 +153,7 @@ from .adjoint import nonlinear_constraints
 from .exceptions import InvalidArgumentError, ProblemDefinitionError, SimulationError, SQPBMPCError
 from .feasible import plan_violation
 from .hessian import DampedBFGS
-from .multistart import MultiStart
+from .multistart import MultiStart, better_result
 from .options import SQPOptions
 from .problem import SwitchedProblem
 from .qp import DEFAULT_QP_SOLVER, resolve_backend
@@ -170,6 +189,9 @@ STEP_FAULTS = {
                     "(MPCStep.safe = 'none', its violation in MPCStep.constraint_violation)",
     "safe-plan-invalid": "safe_plan raised a library error or returned a plan that is malformed, not finite or "
                          "violates a linear constraint; it was rejected",
+    "safe-restart": "the optimizer's plan was not certified (converged and within the nonlinear constraints); the "
+                    "optimizer ran again from safe_plan's plan and the better result was applied (the message says "
+                    "which)",
 }
 
 #: Values of :attr:`MPCStep.safe`: which plan a step applied in place of one violating the nonlinear constraints.
@@ -410,7 +432,9 @@ class MPCController:
     safe_plan : callable, optional
         ``safe_plan(x, t, env) -> (theta, tau)``: a plan known to satisfy the
         nonlinear constraints, applied in place of a plan that violates them
-        (see the module documentation, item 5). ``theta`` holds the ``N + 1``
+        (see the module documentation, item 6), and the start of the restart
+        of a step whose result is not certified (item 5, ``safe_restart``).
+        ``theta`` holds the ``N + 1``
         parameter vectors of the step's window (:meth:`window` of
         :meth:`position_at` ``(t)``, the problem itself for a string of one
         behavior) and ``tau`` its ``N`` absolute switch times; the plan must
@@ -418,7 +442,8 @@ class MPCController:
         otherwise, and the step reports ``"safe-plan-invalid"``). It receives
         the step's state, time and sensor data (after ``env_filter``); an
         :class:`~sqpbmpc.SQPBMPCError` it raises rejects it, other exceptions
-        propagate. Called only at a step whose plan violates the constraints.
+        propagate. Called at most once a step, only at a step whose result is
+        not certified or whose plan violates the constraints.
         For the navigation problem: :attr:`Scenario.safe_plan
         <sqpbmpc.problems.Scenario>` (stop, ``v = 0``).
     constraint_tol : float, optional
@@ -426,6 +451,11 @@ class MPCController:
         largest violation is at most this; default ``options.constraint_tol``,
         the SQP's own test (:attr:`SQPOptions.constraint_tol
         <sqpbmpc.SQPOptions.constraint_tol>`, ``1e-6``).
+    safe_restart : bool, default True
+        With nonlinear constraints and a ``safe_plan``: run the optimizer
+        once more from the safe plan when a step's result is not certified
+        (the module documentation, item 5). It costs a second solve in the
+        steps that need it (up to 2 % of the navigation's constrained steps).
 
     Raises
     ------
@@ -449,7 +479,7 @@ class MPCController:
                  optimizer: Callable[..., SQPResult] | None = None,
                  tail: str | Callable[[int], int] = "repeat", multistart: MultiStart | None = None,
                  safe_plan: Callable[[np.ndarray, float, Any], tuple] | None = None,
-                 constraint_tol: float | None = None):
+                 constraint_tol: float | None = None, safe_restart: bool = True):
         if not isinstance(problem, SwitchedProblem):
             raise InvalidArgumentError(f"problem must be a SwitchedProblem, not {type(problem).__name__}")
         dt = finite_float(dt, "dt", InvalidArgumentError)
@@ -480,6 +510,10 @@ class MPCController:
         self.tail = tail
         self.env_filter = check_callable(env_filter, "env_filter", InvalidArgumentError, optional=True)
         self.safe_plan = check_callable(safe_plan, "safe_plan", InvalidArgumentError, optional=True)
+        if not isinstance(safe_restart, (bool, np.bool_)):
+            raise InvalidArgumentError(f"safe_restart must be True or False, got {safe_restart!r}")
+        #: Whether a step whose result is not certified is optimized again from the safe plan (module docs, item 5).
+        self.safe_restart = bool(safe_restart)
         #: The largest violation of the nonlinear constraints a plan may have to be applied without a fallback.
         self.constraint_tol = (self.options.constraint_tol if constraint_tol is None
                                else non_negative_float(constraint_tol, "constraint_tol", InvalidArgumentError))
@@ -843,6 +877,9 @@ class MPCController:
             faults.append("invalid-plan")
             notes.append(f"the SQP returned an invalid plan (status {result.status}); discarded")
             result = None
+        safe_known: tuple | None = None  # (safe plan or None, its violation) once safe_plan has been called
+        if result is not None and self._restartable(P, result):
+            result, safe_known = self._restart(P, x, t, env, result, tic, faults, notes)
         self.steps += 1
         sensed = env  # the step's data (the last accepted, if the filter rejected them): the safeguard's
         if result is not None:
@@ -862,7 +899,7 @@ class MPCController:
             env = self._env  # the data the held plan was optimized with
             notes.insert(0, "kept the previous plan, shifted")
         safe, violation, (theta, tau) = self._safeguard(P, x, t, sensed, (theta, tau), result is None,
-                                                        (theta_ws, tau_ws), faults, notes)
+                                                        (theta_ws, tau_ws), faults, notes, safe_known)
         self._theta = [np.asarray(th, dtype=float).copy() for th in theta]
         self._tau = np.asarray(tau, dtype=float).copy()
         self._position, self._window = position, P
@@ -882,11 +919,14 @@ class MPCController:
                        interval=active, plan_behaviors=slots, problem=P, safe=safe, constraint_violation=violation)
 
     def _safeguard(self, P: SwitchedProblem, x: np.ndarray, t: float, env: Any, plan: tuple, held: bool,
-                   previous: tuple, faults: list, notes: list) -> tuple[str, float, tuple]:
+                   previous: tuple, faults: list, notes: list,
+                   safe_known: tuple | None = None) -> tuple[str, float, tuple]:
         """``(safe, violation, plan)``: the plan to apply, checked against the nonlinear constraints.
 
         ``plan`` is the optimizer's or, if ``held``, the previous plan shifted,
-        which ``previous`` always is; see the module documentation, item 5.
+        which ``previous`` always is; see the module documentation, item 6.
+        ``safe_known`` is what :meth:`_safe_checked` returned earlier in the
+        step, if it was called (the safe plan is asked for once a step).
         """
         if not P.constraints.nonlinear:
             return "", 0.0, plan
@@ -899,9 +939,8 @@ class MPCController:
         notes.append(f"{own} violates the nonlinear constraints by {v:.3g} > constraint_tol = {tol:g}")
         candidates = [(v, own, plan)]
         if self.safe_plan is not None:
-            safe = self._safe_candidate(P, x, t, env, faults, notes)
+            safe, vs = self._safe_checked(P, x, t, env, faults, notes) if safe_known is None else safe_known
             if safe is not None:
-                vs = _nonlinear_violation(P, x, t, safe[0], safe[1], env)
                 if vs <= tol:
                     notes.append(f"applied the safe plan (violation {vs:.3g})")
                     return "safe_plan", vs, safe
@@ -917,6 +956,49 @@ class MPCController:
         notes.append(f"no plan is known to satisfy the nonlinear constraints; applied the least-violating, "
                      f"{name} (violation {v:.3g})")
         return "none", v, plan
+
+    def _restartable(self, P: SwitchedProblem, result: SQPResult) -> bool:
+        """Whether the step restarts from the safe plan: a result not certified (module docs, item 5)."""
+        return (self.safe_restart and self.safe_plan is not None and bool(P.constraints.nonlinear)
+                and not (result.success and result.constraint_violation <= self.options.constraint_tol))
+
+    def _restart(self, P: SwitchedProblem, x: np.ndarray, t: float, env: Any, result: SQPResult, tic: float,
+                 faults: list, notes: list) -> tuple[SQPResult, tuple]:
+        """The restart from the safe plan (module docs, item 5): the result to apply and :meth:`_safe_checked`'s."""
+        safe, vs = known = self._safe_checked(P, x, t, env, faults, notes)
+        if safe is None or vs > self.constraint_tol:
+            return result, known
+        faults.append("safe-restart")
+        try:
+            again = self._optimize(P, x, t, safe[0], safe[1], env, None, self._time_left(tic))
+        except ProblemDefinitionError:
+            raise
+        except SQPBMPCError as exc:
+            notes.append(f"the restart from the safe plan raised {type(exc).__name__}: {exc}; the first plan kept")
+            return result, known
+        tol = self.options.constraint_tol
+        usable = (again.status != SQPStatus.SIMULATION_FAILED and again.theta is not None
+                  and self.plan_is_valid(t, again.theta, again.tau, P))
+        certified = again.success and again.constraint_violation <= tol
+        if usable and (certified or better_result(again, result, tol)):
+            notes.append(f"restarted from the safe plan after the first solve ({result.message}); "
+                         "the restart's result applied")
+            return again, known
+        notes.append(f"restarted from the safe plan ({again.message}); the first solve's plan kept")
+        return result, known
+
+    def _time_left(self, tic: float) -> SQPOptions:
+        """The step's options with ``max_time`` cut to what is left of it since ``tic``."""
+        opts = self.options
+        if math.isfinite(opts.max_time):
+            opts = opts.replace(max_time=max(opts.max_time - (time.perf_counter() - tic), 1e-9))
+        return opts
+
+    def _safe_checked(self, P: SwitchedProblem, x: np.ndarray, t: float, env: Any, faults: list,
+                      notes: list) -> tuple[tuple | None, float]:
+        """``(plan, violation)``: :meth:`_safe_candidate` and its nonlinear violation (``inf`` without a plan)."""
+        safe = self._safe_candidate(P, x, t, env, faults, notes)
+        return safe, (math.inf if safe is None else _nonlinear_violation(P, x, t, safe[0], safe[1], env))
 
     def _safe_candidate(self, P: SwitchedProblem, x: np.ndarray, t: float, env: Any, faults: list,
                         notes: list) -> tuple | None:
@@ -954,10 +1036,9 @@ class MPCController:
 
     def _solve(self, P, slots, x, t, env, theta_ws, tau_ws, B, tic, faults, notes) -> SQPResult | None:
         """The warm-started optimization of window ``P``, then once more cold if it failed; ``None`` if both did."""
-        opts = self.options
         result: SQPResult | None = None
         try:
-            result = self._optimize(P, x, t, theta_ws, tau_ws, env, B, opts)
+            result = self._optimize(P, x, t, theta_ws, tau_ws, env, B, self.options)
         except ProblemDefinitionError:  # a programming error, not a fault: no retry can repair it
             raise
         except SQPBMPCError as exc:
@@ -974,10 +1055,8 @@ class MPCController:
             return None
         faults.append("warm-start-failed")
         theta_c, tau_c = self._initial_plan(P, slots, t)
-        if math.isfinite(opts.max_time):
-            opts = opts.replace(max_time=max(opts.max_time - (time.perf_counter() - tic), 1e-9))
         try:
-            result = self._optimize(P, x, t, theta_c, tau_c, env, None, opts)
+            result = self._optimize(P, x, t, theta_c, tau_c, env, None, self._time_left(tic))
         except ProblemDefinitionError:
             raise
         except SQPBMPCError as exc:

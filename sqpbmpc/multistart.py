@@ -53,7 +53,7 @@ from .options import SQPOptions
 from .result import SQPResult
 from .sqp import SQPOptimizer
 
-__all__ = ["MultiStart"]
+__all__ = ["MultiStart", "better_result"]
 
 
 @small_kernel
@@ -327,7 +327,7 @@ class MultiStart:
         opts = options or SQPOptions.for_mpc()
         if self.refine_iter is not None:
             opts = opts.with_budget(max(self.refine_iter, 1))
-        lay = problem.layout
+        lay, tol = problem.layout, opts.constraint_tol
         best: tuple[str, SQPResult] | None = None
         for k in order:
             z = Z[k]
@@ -337,30 +337,30 @@ class MultiStart:
             except SQPBMPCError:
                 continue
             self.last["refined"] += 1
-            if np.isfinite(res.fun) and res.theta is not None and (best is None or self._better(res, best[1], opts)):
+            if np.isfinite(res.fun) and res.theta is not None and (best is None or better_result(res, best[1], tol)):
                 best = (kinds[k], res)
         if best is None:
             return warm
         self.last["best_seed_cost"] = float(best[1].fun)
-        if self._better(best[1], warm, opts, self.hysteresis):
+        if better_result(best[1], warm, tol, self.hysteresis):
             self.last["chosen"] = best[0]
             self.switched += 1
             return best[1]
         return warm
 
-    @staticmethod
-    def _better(a: SQPResult, b: SQPResult, options: SQPOptions, hysteresis: float = 0.0) -> bool:
-        r"""Whether plan ``a`` beats plan ``b``: feasibility first, then cost (by more than the hysteresis).
 
-        A plan that meets the nonlinear constraints (``constraint_violation <=
-        constraint_tol``) beats one that does not; of two that do, the cost
-        decides, :math:`J_a < J_b - h \max(|J_b|, 1)`; of two that do not, the
-        smaller violation.
-        """
-        tol = options.constraint_tol
-        fa, fb = a.constraint_violation <= tol, b.constraint_violation <= tol
-        if fa != fb:
-            return fa
-        if not fa:
-            return a.constraint_violation < b.constraint_violation
-        return a.fun < b.fun - hysteresis * max(abs(b.fun), 1.0)
+def better_result(a: SQPResult, b: SQPResult, constraint_tol: float, hysteresis: float = 0.0) -> bool:
+    r"""Whether plan ``a`` beats plan ``b``: feasibility first, then cost (by more than the hysteresis).
+
+    A plan that meets the nonlinear constraints (``constraint_violation <=
+    constraint_tol``) beats one that does not; of two that do, the cost
+    decides, :math:`J_a < J_b - h \max(|J_b|, 1)`; of two that do not, the
+    smaller violation. :class:`MultiStart` keeps a seed's plan by this rule,
+    and :class:`~sqpbmpc.MPCController` its restart from the safe plan.
+    """
+    fa, fb = a.constraint_violation <= constraint_tol, b.constraint_violation <= constraint_tol
+    if fa != fb:
+        return fa
+    if not fa:
+        return a.constraint_violation < b.constraint_violation
+    return a.fun < b.fun - hysteresis * max(abs(b.fun), 1.0)

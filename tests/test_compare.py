@@ -280,7 +280,9 @@ def test_every_method_plugs_into_the_controller_step(method):
         assert step.plan_tau[0] >= t + sc.dt and np.all(np.diff(step.plan_tau) >= 0)
         assert step.plan_tau[-1] <= t + sc.problem.horizon
         assert r.fun == pytest.approx(sc.problem.cost(x, t, step.plan_theta, step.plan_tau))
-        assert recorder.records[t]["fun"] == r.fun and recorder.records[t]["nit"] == r.nit
+        rec = recorder.records[t][-1]  # the step's call (after the warm-up's at t = 0), found by its numbers
+        assert rec["fun"] == r.fun and rec["nit"] == r.nit and recorder.record(t, r.status, r.nit, r.fun) is rec
+        assert recorder.record(t, r.status, r.nit + 1, r.fun) is None
         costs.append(r.fun)
         t += sc.dt
     assert sorted(recorder.records) == pytest.approx([0.0, sc.dt, 2 * sc.dt])

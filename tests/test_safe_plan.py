@@ -232,6 +232,92 @@ def test_a_closed_loop_never_applies_a_violating_plan_silently():
     assert log.max_nonlinear_violation == max(r["constraint_violation"] for r in log.rows) > 0.0
 
 
+# ----------------------------------------------------------------------------- the restart from the safe plan
+class Budget:
+    """The SQP with no iteration from a start other than the stop plan (status MAX_ITER: not certified)."""
+
+    def __init__(self, from_stop: int | None = None):
+        self.inner, self.from_stop, self.starts = SQPOptimizer(), from_stop, []
+
+    def __call__(self, problem, x0, t0, theta0, tau0, env=None, *, options, hessian=None, **kw):
+        at_stop = all(np.array_equal(th, [0.0]) for th in theta0)
+        self.starts.append(("stop" if at_stop else "warm", hessian is None))
+        budget = self.from_stop if at_stop else 0
+        if budget is not None:
+            options = options.with_budget(budget)
+        return self.inner(problem, x0, t0, theta0, tau0, env, options=options, hessian=hessian, **kw)
+
+
+def test_a_result_that_is_not_certified_is_optimized_again_from_the_safe_plan():
+    P = wall_problem()
+    opt = Budget()
+    ctl = MPCController(P, DT, optimizer=opt, safe_plan=stop)
+    st = ctl.step([0.0], 0.0)
+    assert opt.starts == [("warm", True), ("stop", True)]  # the restart is cold: no Hessian
+    assert st.status == "converged" and st.result.success and "safe-restart" in st.faults
+    assert st.safe == "" and st.constraint_violation <= ctl.constraint_tol
+    assert "restarted from the safe plan" in st.message and "the restart's result applied" in st.message
+    assert st.result.fun < P.cost([0.0], 0.0, *stop([0.0], 0.0, None))  # better than the safe plan itself
+    assert positions(P, [0.0], 0.0, st.plan_theta, st.plan_tau).max() <= WALL
+    # Switched off: the first result stands.
+    opt = Budget()
+    st = MPCController(P, DT, optimizer=opt, safe_plan=stop, safe_restart=False).step([0.0], 0.0)
+    assert opt.starts == [("warm", True)] and st.status == "iteration-budget" and "safe-restart" not in st.faults
+
+
+def test_the_restart_is_applied_only_when_it_is_better():
+    """Both stop on their budget: the warm start's plan costs less than the stop plan, so it is kept."""
+    P = wall_problem()
+    opt = Budget(from_stop=0)
+    ctl = MPCController(P, DT, optimizer=opt, safe_plan=stop)
+    first = opt.inner(P, [0.0], 0.0, *ctl.initial_plan(0.0), options=ctl.options.with_budget(0),
+                      min_first_interval=DT)
+    st = ctl.step([0.0], 0.0)
+    assert [k for k, _ in opt.starts] == ["warm", "stop"] and "safe-restart" in st.faults
+    assert st.status == "iteration-budget" and "the first solve's plan kept" in st.message
+    assert st.result.fun == first.fun < P.cost([0.0], 0.0, *stop([0.0], 0.0, None))
+    assert all(np.array_equal(a, b) for a, b in zip(st.plan_theta, first.theta))
+
+
+def test_no_restart_without_a_feasible_safe_plan_or_nonlinear_constraints():
+    spy = []
+
+    def stop_spy(x, t, env):
+        spy.append(t)
+        return stop(x, t, env)
+
+    past = [WALL + 0.1]  # past the wall, where standing still violates the constraint too
+    opt = Budget()
+    st = MPCController(wall_problem(), DT, optimizer=opt, safe_plan=stop_spy).step(past, 0.0)
+    assert len(opt.starts) == 1 and "safe-restart" not in st.faults
+    assert spy == [0.0] and st.safe == "none"  # the safe plan was asked for once in the step
+    for constrained, safe_plan in ((False, stop), (True, None)):
+        opt = Budget()
+        st = MPCController(wall_problem(constrained=constrained), DT, optimizer=opt, safe_plan=safe_plan).step(
+            [0.0], 0.0)
+        assert len(opt.starts) == 1 and "safe-restart" not in st.faults
+    with pytest.raises(InvalidArgumentError, match="safe_restart"):
+        MPCController(wall_problem(), DT, safe_restart="yes")
+
+
+def test_navigation_restarts_a_locally_infeasible_first_step_from_the_stop_plan():
+    """The forest's first plan with the hard clearance alone: the initial plan runs through a tree."""
+    from sqpbmpc.experiments.cases import Case, build_scenario
+
+    sc = build_scenario(Case("navigation", "forest", 2, variant="clearance only", sensor_filter=False))
+    x, scan = sc.x0, sc.sense(sc.x0)
+    steps = {}
+    for restart in (False, True):
+        ctl = MPCController(sc.problem, sc.dt, theta0=sc.theta0, safe_plan=sc.safe_plan, safe_restart=restart)
+        steps[restart] = ctl.step(x, 0.0, scan)
+    plain, again = steps[False], steps[True]
+    assert plain.result.status == sqpbmpc.SQPStatus.LOCALLY_INFEASIBLE and plain.safe == "safe_plan"
+    assert again.status == "converged" and again.safe == "" and "safe-restart" in again.faults
+    assert again.constraint_violation <= 1e-6 and nonlinear_violation(sc.problem, x, 0.0, again.plan_theta,
+                                                                      again.plan_tau, scan) <= 1e-6
+    assert again.result.fun < sc.problem.cost(x, 0.0, plain.plan_theta, plain.plan_tau, scan)  # it moves
+
+
 # ----------------------------------------------------------------------------- a safe plan that is not one
 def _raise_library_error(x, t, env):
     raise SQPBMPCError("no safe plan here")

@@ -297,14 +297,15 @@ def step_record(result: SQPResult | None) -> dict:
 
 
 class StepRecorder:
-    """An optimizer that runs another one and keeps :func:`step_record` of its last result at every step.
+    """An optimizer that runs another one and keeps :func:`step_record` of every result at every step.
 
-    The controller calls its optimizer once per step, or twice when the warm
-    start fails and it restarts cold; the plan it applies is the last
-    result at the step's time ``t0``. The closed-loop log
-    (:class:`~sqpbmpc.ClosedLoopLog`) says which steps applied a result
-    (``ok``) and at what time, so the record of a step is
-    ``recorder.records[t0]`` for the steps that are ``ok``.
+    The controller calls its optimizer once per step, or again when the
+    warm start fails and it restarts cold, or when it restarts from the safe
+    plan (:class:`~sqpbmpc.MPCController`'s ``safe_restart``); the plan it
+    applies is one of the results at the step's time ``t0``. The closed-loop
+    log (:class:`~sqpbmpc.ClosedLoopLog`) says which steps applied a result
+    (``ok``), at what time, and the applied result's status, iteration count
+    and predicted cost, by which :meth:`record` finds its record.
 
     Parameters
     ----------
@@ -314,22 +315,30 @@ class StepRecorder:
     Attributes
     ----------
     records : dict
-        ``{t0: step_record(result)}`` of the last call at every ``t0`` since :meth:`clear`.
+        ``{t0: [step_record(result), ...]}`` of the calls at every ``t0`` since :meth:`clear`, in call order.
     """
 
     def __init__(self, optimizer: Callable[..., SQPResult]):
         if not callable(optimizer):
             raise InvalidArgumentError(f"optimizer must be callable, got {type(optimizer).__name__}")
         self.optimizer = optimizer
-        self.records: dict[float, dict] = {}
+        self.records: dict[float, list[dict]] = {}
 
     def __call__(self, problem, x0, t0: float, theta0, tau0, env: Any = None, *, options: SQPOptions | None = None,
                  hessian: Any = None, min_first_interval: float = 0.0) -> SQPResult:
         """Run the wrapped optimizer, record its result at ``t0`` and return the result unchanged."""
         result = self.optimizer(problem, x0, t0, theta0, tau0, env, options=options, hessian=hessian,
                                 min_first_interval=min_first_interval)
-        self.records[float(t0)] = step_record(result)
+        self.records.setdefault(float(t0), []).append(step_record(result))
         return result
+
+    def record(self, t0: float, status: int, nit: int, fun: float) -> dict | None:
+        """The last record at ``t0`` of a result with this status, iteration count and cost; ``None`` if none."""
+        for rec in reversed(self.records.get(float(t0), ())):
+            if rec["status"] == status and rec["nit"] == nit and (rec["fun"] == fun or (rec["fun"] != rec["fun"]
+                                                                                         and fun != fun)):
+                return rec
+        return None
 
     def clear(self) -> None:
         """Forget every record."""

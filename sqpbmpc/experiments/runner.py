@@ -42,7 +42,7 @@ from .methods import StepRecorder, make_controller, step_record
 from .results import ResultRow, read_results, summary, update_relative_columns, write_results
 
 __all__ = ["CaseResult", "Sweep", "run_case", "run_guarded", "run_cases", "write_case", "step_log",
-           "step_log_path", "failure_row", "STEP_LOG_COLUMNS"]
+           "step_log_path", "failure_row", "converged_steps", "STEP_LOG_COLUMNS"]
 
 #: The statuses that count as converged (:attr:`sqpbmpc.SQPStatus.converged`).
 _CONVERGED = tuple(int(s) for s in SQPStatus if s.converged)
@@ -175,12 +175,20 @@ def run_case(case: Case, progress: bool | Callable[[int, int], None] = True, kee
     return CaseResult(case, row, step_log(sc, log, records), log, sc)
 
 
+def converged_steps(log: ClosedLoopLog) -> np.ndarray:
+    """Per step, whether the applied result met a convergence test; a held plan did not.
+
+    The test is :attr:`SQPStatus.converged <sqpbmpc.SQPStatus.converged>` of the step's status.
+    """
+    return np.isin(log.column("status"), _CONVERGED)
+
+
 def _step_records(log: ClosedLoopLog, recorder: StepRecorder) -> list[dict]:
-    """The result applied at every step: the recorder's last result at the step's time, if the step is ``ok``."""
+    """The record of the result applied at every step (:meth:`StepRecorder.record`), if the step is ``ok``."""
     out = []
     for lr in log.rows:
         if lr["ok"]:
-            rec = recorder.records.get(float(lr["t"]))
+            rec = recorder.record(float(lr["t"]), lr["status"], lr["nit"], lr["predicted_cost"])
             if rec is None:
                 raise SQPBMPCError(f"no optimizer result was recorded for the step at t = {lr['t']}")
         else:
@@ -277,7 +285,7 @@ def _measure(case: Case, sc, log: ClosedLoopLog, recs: list[dict], setup: float,
         max_qp_violation=float(max((r["max_qp_violation"] for r in recs), default=0.0)),
         max_plan_violation=float(log.max_constraint_violation), closed_loop_cost=float(log.closed_loop_cost),
         setup_time_s=float(setup),
-        converged_fraction=float(np.mean(np.isin(log.column("status"), _CONVERGED))),
+        converged_fraction=float(np.mean(converged_steps(log))),
         max_nonlinear_violation=float(log.max_nonlinear_violation),
         max_optimizer_violation=float(np.nanmax(log.column("optimizer_violation"), initial=0.0)),
     )
