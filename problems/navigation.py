@@ -104,6 +104,63 @@ class Environment:
             d = min(d, float(np.linalg.norm(p - (a + t * ab))))
         return d
 
+    def landmarks(self) -> np.ndarray:
+        """One reference point per obstacle, circles first, then walls: a circle's centre, a wall's midpoint.
+
+        Returns
+        -------
+        ndarray, shape (n_obstacles, 2)
+        """
+        pts = [(cx, cy) for cx, cy, _ in self.circles]
+        pts += [((a[0] + b[0]) / 2, (a[1] + b[1]) / 2) for a, b in self.walls]
+        return np.array(pts, dtype=float).reshape(-1, 2)
+
+    def route(self, path) -> str:
+        r"""The route of a path: on which side it passes each obstacle, one letter per :meth:`landmarks` point.
+
+        ``"l"`` where the obstacle lies on the robot's left as it passes,
+        ``"r"`` on its right. Two collision-free paths between the same ends
+        with the same letters are homotopic in the plane punctured at the
+        landmarks, so the letters name the route (for ``gap``, ``"rl"`` is
+        through the gap and ``"rr"`` over the upper wall). The side follows
+        from the chord :math:`c` from the first point :math:`p_0` to the last
+        :math:`p_e`: a landmark :math:`o` lies left of the chord when
+        :math:`(p_e - p_0) \times (o - p_0) > 0`, and the path passes it on
+        the chord's side exactly when the winding number of the closed
+        polygon (the path, then the chord back to :math:`p_0`) about
+        :math:`o` is zero (Sunday's crossing rule).
+
+        Parameters
+        ----------
+        path : array_like, shape (n, 2) or (n, >= 2)
+            Positions along the path (further state columns are ignored), n >= 2.
+
+        Returns
+        -------
+        str
+            ``len(self.landmarks())`` letters, ``""`` without obstacles.
+
+        Raises
+        ------
+        InvalidArgumentError
+            For fewer than two finite positions.
+        """
+        P = np.asarray(path, dtype=float)
+        if P.ndim != 2 or P.shape[0] < 2 or P.shape[1] < 2 or not np.all(np.isfinite(P[:, :2])):
+            raise InvalidArgumentError(f"a route needs at least two finite positions (n, 2), got shape {P.shape}")
+        P = P[:, :2]
+        a, b = P, np.roll(P, -1, axis=0)  # the edges of the closed polygon; the last one is the chord
+        chord = P[-1] - P[0]
+        letters = []
+        for o in self.landmarks():
+            left = (b[:, 0] - a[:, 0]) * (o[1] - a[:, 1]) - (o[0] - a[:, 0]) * (b[:, 1] - a[:, 1])
+            up = (a[:, 1] <= o[1]) & (b[:, 1] > o[1]) & (left > 0)
+            down = (a[:, 1] > o[1]) & (b[:, 1] <= o[1]) & (left < 0)
+            winding = int(up.sum()) - int(down.sum())
+            chord_left = chord[0] * (o[1] - P[0, 1]) - chord[1] * (o[0] - P[0, 0]) > 0
+            letters.append("l" if chord_left == (winding == 0) else "r")
+        return "".join(letters)
+
 
 ENVIRONMENTS = {
     "forest": Environment(

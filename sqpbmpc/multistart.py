@@ -129,6 +129,11 @@ class MultiStart:
     every : int, default 1
         Try the seeds at every ``every``-th call only (the warm start at every
         call): a route is a decision of seconds, not of one control period.
+        On the navigation problem it does not pay: over the 8 forest starts
+        of the route-robustness experiment ``every = 2`` and ``3`` cut the
+        median step from 3.6 to 2.8 and 2.2 ms but raised the p90 closed-loop
+        cost from 8.7 to 30.2 and 34.8 (starts whose seed came a step late
+        kept a costlier route).
     distinct : float, default 0.05
         :math:`r \ge 0`: a seed is tried only if it differs from the warm plan
         :math:`z_w` by more than :math:`r` in the scaled infinity norm

@@ -238,6 +238,67 @@ def test_report_json_and_figure_from_synthetic_rows_and_step_logs(tmp_path, rng)
     assert [s["config"] for s in saved["stats"]] == list(rb.CONFIGURATIONS)
 
 
+# --------------------------------------------------------------------------- routes
+GAP_THROUGH = np.array([[0.0, 0.0], [4.0, 0.0], [6.0, 0.0], [10.0, 2.5]])
+GAP_OVER = np.array([[0.0, 0.0], [4.0, 4.5], [6.0, 4.5], [10.0, 2.5]])
+
+
+def test_a_route_names_the_side_of_every_obstacle():
+    from sqpbmpc.problems.navigation import ENVIRONMENTS, Environment
+
+    gap, forest = ENVIRONMENTS["gap"], ENVIRONMENTS["forest"]
+    np.testing.assert_array_equal(gap.landmarks(), [[5.0, -2.3], [5.0, 2.3]])
+    assert gap.route(GAP_THROUGH) == "rl" and gap.route(GAP_OVER) == "rr"
+    assert gap.route(GAP_THROUGH[::-1]) == "lr"  # driven the other way, left and right swap
+    # y = 0 passes the forest's circles at y = 0.3, -1.2, 1.0, -0.2, 2.2 on the left, right, left, right, left
+    assert forest.route([[0.0, 0.0], [10.0, 0.0]]) == "lrlrl"
+    assert forest.route([[0.0, -3.0], [10.0, -3.0]]) == "lllll"
+    assert forest.route([[0.0, 0.0], [3.0, 1.5], [10.0, 0.0]]) == "rrlrl"  # over the first circle
+    # the letters are a homotopy class: a path that wiggles without crossing a landmark keeps them
+    x = np.linspace(0.0, 10.0, 400)
+    assert forest.route(np.c_[x, 0.15 * np.sin(7 * x)]) == "lrlrl"
+    # the state's further columns are ignored; no obstacles, no letters
+    assert gap.route(np.c_[GAP_OVER, np.zeros(4)]) == "rr"
+    assert Environment("empty", goal=(1.0, 0.0)).route([[0.0, 0.0], [1.0, 0.0]]) == ""
+    for bad in ([[0.0, 0.0]], [[0.0, 0.0], [np.nan, 1.0]], [0.0, 1.0]):
+        with pytest.raises(InvalidArgumentError, match="at least two finite positions"):
+            gap.route(bad)
+
+
+def test_costs_split_by_route_in_the_statistics_json_and_report(tmp_path):
+    from sqpbmpc.experiments.io import atomic_write_csv
+
+    # gap, 4 starts: ours through the gap (costs 4, 5, 6) once over the wall (3.5); IPOPT over the wall (4.4)
+    ours = [(GAP_THROUGH, 4.0), (GAP_THROUGH, 6.0), (GAP_OVER, 3.5), (GAP_THROUGH, 5.0)]
+    rows, paths = [], {}
+    for i, (path, cost) in enumerate(ours):
+        for cfg, p, c in (("multistart", path, cost), ("ipopt", GAP_OVER, 4.4)):
+            r = synthetic("gap", cfg, i, c)
+            rows.append(r)
+            paths[r.key] = p
+    rows.append(synthetic("gap", "warmonly", 0, 0.0, ok=False))  # a failed run has no route
+    routes, stats = rb.route_statistics(rows, paths)
+    assert sorted(routes.values()) == ["rl"] * 3 + ["rr"] * 5
+    assert [(s.route, s.config, s.runs, s.cost_median, s.cost_best, s.cost_worst) for s in stats] == [
+        ("rl", "multistart", 3, 5.0, 4.0, 6.0), ("rr", "multistart", 1, 3.5, 3.5, 3.5),
+        ("rr", "ipopt", 4, 4.4, 4.4, 4.4)]
+    for r in rows:  # the same paths as step logs, as the runner writes them
+        if r.key in paths:
+            atomic_write_csv(step_log_path(tmp_path, r), ["step", "x1", "x2", "x3", "step_time_s"],
+                             ([k, *paths[r.key][k], 0.0, 0.001] for k in range(len(paths[r.key]))))
+    settings = dict(quick=False, starts=[list(s) for s in rb.robustness_starts(4)], qp_solver="daqp", casadi=True,
+                    wall_time_s=1.0, ran=len(rows), skipped=0, executor="this process",
+                    command="sqpbmpc experiment robustness")
+    data = rb.write_robustness_report(tmp_path, rows, settings)
+    assert [s["route"] for s in data["route_stats"]] == ["rl", "rr", "rr"]
+    assert sorted((d["config"], d["route"], d["closed_loop_cost"]) for d in data["routes"])[:2] == [
+        ("ipopt", "rr", 4.4), ("ipopt", "rr", 4.4)]
+    text = (tmp_path / "report.md").read_text()
+    assert "gap: wall (5, -4)-(5, -0.6), wall (5, 0.6)-(5, 4)" in text
+    assert "| gap | `rl` | 3: 5.00 (4.00-6.00) | - |" in text
+    assert "| gap | `rr` | 1: 3.50 (3.50-3.50) | 4: 4.40 (4.40-4.40) |" in text
+
+
 def test_a_tiny_run_writes_its_files_and_resumes(tmp_path):
     """The forest, 2 starts, 0.5 s closed loops, no IPOPT: ran once, then resumed, then one start more."""
     kw = dict(starts=2, environments=["forest"], duration=0.5, casadi=False, echo=quiet)

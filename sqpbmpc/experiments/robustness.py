@@ -25,7 +25,10 @@ the median and p90 MPC step time (pooled over the steps of every run), the
 ratio of IPOPT's median step time to that of the SQP with multi-start
 measured in the same run, and the targets (:func:`robustness_targets`) with
 their measured figures; ``robustness.json`` holds the same figures and
-``trajectories.png`` every closed loop.
+``trajectories.png`` every closed loop. Each run's route (on which side it
+passed each obstacle, :meth:`Environment.route
+<sqpbmpc.problems.navigation.Environment.route>`) splits the costs by route
+(:func:`route_statistics`): a bimodal cost is two routes.
 """
 
 from __future__ import annotations
@@ -51,7 +54,8 @@ from .runner import run_cases, step_log_path
 __all__ = ["PERTURBATION", "SEED", "SWITCHES", "CONFIGURATIONS", "CONFIG_LABELS", "TARGET_STARTS",
            "robustness_starts", "robustness_cases", "config_of", "start_of", "RobustnessStats",
            "robustness_statistics", "step_time_ratios", "paired_step_time_ratios", "Target", "robustness_targets",
-           "read_step_logs", "write_robustness_report", "run_robustness", "RobustnessResult"]
+           "read_step_logs", "RouteStats", "route_statistics", "write_robustness_report", "run_robustness",
+           "RobustnessResult"]
 
 #: Largest move of the start: x and y (m), heading (rad); each is drawn uniformly from [-p, p].
 PERTURBATION = (0.2, 0.2, 0.15)
@@ -434,6 +438,74 @@ def read_step_logs(outdir, rows: Iterable[ResultRow]) -> tuple[dict, dict]:
     return times, paths
 
 
+@dataclass
+class RouteStats:
+    """The runs of one configuration in one environment that took one route.
+
+    Attributes
+    ----------
+    env : str
+        Navigation environment.
+    route : str
+        :meth:`Environment.route <sqpbmpc.problems.navigation.Environment.route>` of the runs.
+    config : str
+        One of :data:`CONFIGURATIONS`.
+    runs : int
+        Finished runs on this route.
+    cost_median, cost_best, cost_worst : float
+        Median, smallest and largest closed-loop cost of those runs.
+    """
+
+    env: str
+    route: str
+    config: str
+    runs: int
+    cost_median: float
+    cost_best: float
+    cost_worst: float
+
+
+def route_statistics(rows: Iterable[ResultRow], paths: Mapping[tuple, np.ndarray]) -> tuple[dict, list[RouteStats]]:
+    """Each finished run's route, and the closed-loop costs grouped by environment, route and configuration.
+
+    Parameters
+    ----------
+    rows : iterable of ResultRow
+        The experiment's rows.
+    paths : mapping
+        ``row.key -> (n, 2)`` positions of a run (:func:`read_step_logs`); rows without one are left out.
+
+    Returns
+    -------
+    routes : dict
+        ``row.key -> route``.
+    stats : list of RouteStats
+        By environment (in the order of :data:`~sqpbmpc.experiments.cases.ENV_NAMES`), route, configuration.
+    """
+    from sqpbmpc.problems.navigation import ENVIRONMENTS
+
+    routes: dict[tuple, str] = {}
+    groups: dict[tuple[str, str, str], list[float]] = {}
+    for r in rows:
+        if r.ok and r.key in paths and r.env in ENVIRONMENTS and len(paths[r.key]) >= 2:
+            routes[r.key] = ENVIRONMENTS[r.env].route(paths[r.key])
+            groups.setdefault((r.env, routes[r.key], config_of(r)), []).append(r.closed_loop_cost)
+    order = {e: i for i, e in enumerate(ENV_NAMES)}
+    stats = [RouteStats(env, route, cfg, len(c), _pct(c, 50), float(min(c)), float(max(c)))
+             for (env, route, cfg), c in sorted(groups.items(), key=lambda kv: (
+                 order.get(kv[0][0], len(order)), kv[0][1], CONFIGURATIONS.index(kv[0][2])))]
+    return routes, stats
+
+
+def _obstacles(env: str) -> str:
+    """The obstacles of an environment in the order of its route letters."""
+    from sqpbmpc.problems.navigation import ENVIRONMENTS
+
+    e = ENVIRONMENTS[env]
+    return ", ".join([f"circle ({cx:g}, {cy:g})" for cx, cy, _ in e.circles]
+                     + [f"wall ({a[0]:g}, {a[1]:g})-({b[0]:g}, {b[1]:g})" for a, b in e.walls])
+
+
 # ----------------------------------------------------------------------------- report
 def _figure(outdir: Path, rows: Sequence[ResultRow], paths: Mapping[tuple, np.ndarray]) -> str | None:
     from .plots import matplotlib_available, plot_route_bundles
@@ -468,19 +540,25 @@ def write_robustness_report(outdir, rows: Sequence[ResultRow], settings: Mapping
     -------
     dict
         The content of ``robustness.json``: the settings, ``stats``,
-        ``step_time_ratio`` (IPOPT / multi-start, per environment), ``targets``.
+        ``step_time_ratio`` (IPOPT / multi-start, per environment), ``routes``
+        (each finished run's environment, start, configuration, route and
+        cost), ``route_stats`` (:func:`route_statistics`), ``targets``.
     """
     outdir = Path(outdir)
     rows = list(rows)
     stats, targets, ratios, paths = _analyse(outdir, rows)
+    routes, route_stats = route_statistics(rows, paths)
     fig = _figure(outdir, rows, paths)
     data = dict(version=__version__, machine=machine_line(), seed=SEED, perturbation=list(PERTURBATION),
                 switches=SWITCHES, **dict(settings), stats=[asdict(s) for s in stats],
                 step_time_ratio=ratios, step_time_ratio_geomean=geometric_mean(ratios.values()),
                 paired_step_time_ratio=paired_step_time_ratios(rows),
+                routes=[dict(env=r.env, start=list(start_of(r)), config=config_of(r), route=routes[r.key],
+                             closed_loop_cost=r.closed_loop_cost) for r in rows if r.key in routes],
+                route_stats=[asdict(s) for s in route_stats],
                 targets=[dict(asdict(t), status=t.status.strip("*")) for t in targets])
     atomic_write_json(outdir / "robustness.json", data)
-    _report(rows, stats, targets, ratios, fig, settings).write(outdir / "report.md")
+    _report(rows, stats, targets, ratios, fig, settings, routes, route_stats).write(outdir / "report.md")
     return data
 
 
@@ -490,7 +568,7 @@ def _analyse(outdir: Path, rows: list) -> tuple[list, list, dict, dict]:
     return stats, robustness_targets(rows, stats), step_time_ratios(stats), paths
 
 
-def _report(rows, stats, targets, ratios, fig, settings) -> Report:
+def _report(rows, stats, targets, ratios, fig, settings, routes, route_stats) -> Report:
     R = Report("Route robustness")
     starts = [tuple(s) for s in settings["starts"]]
     envs = list(dict.fromkeys(s.env for s in stats))
@@ -528,6 +606,7 @@ def _report(rows, stats, targets, ratios, fig, settings) -> Report:
             ([s.env, s.label, f"{s.finished}/{s.runs}", fmt(s.cost_median, ".2f"), fmt(s.cost_p90, ".2f"),
               fmt(s.cost_worst, ".2f"), fmt(s.cost_best, ".2f"), f"{s.successes}/{s.runs}", s.collisions,
               fmt(s.step_median_s, "ms"), fmt(s.step_p90_s, "ms")] for s in stats))
+    _routes_section(R, envs, route_stats)
     by = {(s.env, s.config): s for s in stats}
     if any((e, "ipopt") in by for e in envs):
         R.heading("Step time against CasADi + IPOPT")
@@ -560,16 +639,40 @@ def _report(rows, stats, targets, ratios, fig, settings) -> Report:
         R.figure(fig, "Every closed loop, coloured by configuration; obstacles red, goal green")
     R.heading("Every run")
     index = {s: i for i, s in enumerate(starts)}
-    R.table(["environment", "start", "configuration", "closed-loop cost", "success", "collision",
+    R.table(["environment", "start", "configuration", "closed-loop cost", "route", "success", "collision",
              "time to goal (s)", "min clearance (m)", "median step (ms)", "steps"],
             ([r.env, index.get(start_of(r), "?"), CONFIG_LABELS[config_of(r)],
-              fmt(r.closed_loop_cost, ".2f") if r.ok else "**failed**", r.task_success, r.collision,
+              fmt(r.closed_loop_cost, ".2f") if r.ok else "**failed**", routes.get(r.key, "-"), r.task_success,
+              r.collision,
               fmt(r.time_to_goal_s, ".1f"), fmt(r.min_clearance_m, ".3f"), fmt(r.step_time_median_s, "ms"), r.steps]
              for r in rows))
     if failed:
         R.heading("Failures")
         R.table(["case", "configuration", "reason"], ([r.case_id, r.config, r.failure_reason] for r in failed))
     return R
+
+
+def _routes_section(R: Report, envs: Sequence[str], route_stats: Sequence[RouteStats]) -> None:
+    if not route_stats:
+        return
+    R.heading("Routes")
+    R.paragraph("The route of a run says on which side it passed each obstacle: one letter per obstacle, `l` "
+                "where the obstacle lay on the robot's left, `r` on its right (`Environment.route`: the winding "
+                "number of the path closed by its chord about each circle's centre and each wall's midpoint). "
+                "Obstacles in letter order: "
+                + "; ".join(f"{e}: {_obstacles(e)}" for e in envs if any(s.env == e for s in route_stats))
+                + ". Each cell: runs on the route, median closed-loop cost (best-worst).")
+    by = {(s.env, s.route, s.config): s for s in route_stats}
+    cfgs = [c for c in CONFIGURATIONS if any(s.config == c for s in route_stats)]
+
+    def cell(s: RouteStats | None) -> str:
+        if s is None:
+            return "-"
+        return f"{s.runs}: {fmt(s.cost_median, '.2f')} ({fmt(s.cost_best, '.2f')}-{fmt(s.cost_worst, '.2f')})"
+
+    R.table(["environment", "route", *(CONFIG_LABELS[c] for c in cfgs)],
+            ([env, f"`{route}`", *(cell(by.get((env, route, c))) for c in cfgs)]
+             for env, route in dict.fromkeys((s.env, s.route) for s in route_stats)))
 
 
 # ----------------------------------------------------------------------------- the experiment
