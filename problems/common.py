@@ -11,6 +11,11 @@ from sqpbmpc import InvalidArgumentError, MultiStart, SwitchedProblem
 from sqpbmpc._validation import finite_float, float_vector, integer
 
 
+def setting_text(value: Any) -> str:
+    """A setting's value as the command line's ``--set KEY=VALUE`` takes it: a tuple as comma-separated numbers."""
+    return ",".join(repr(v) for v in value) if isinstance(value, tuple) else repr(value)
+
+
 def settings(kind: str, defaults: dict, overrides: dict) -> dict:
     """The defaults updated by the overrides, after checking every override against its default.
 

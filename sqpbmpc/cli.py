@@ -54,11 +54,6 @@ def _problem_defaults(problem: str) -> dict:
     return {"orbit": ORBIT_DEFAULTS, "navigation": NAVIGATION_DEFAULTS}[problem]
 
 
-def _cli_text(value: Any) -> str:
-    """A setting's value as ``--set`` takes it: a tuple as comma-separated numbers."""
-    return ",".join(repr(v) for v in value) if isinstance(value, tuple) else repr(value)
-
-
 def _parse_value(default: Any, text: str) -> Any:
     """``text`` read as the type of ``default``: a tuple of floats, an int or a float.
 
@@ -112,7 +107,7 @@ def _parse_settings(problem: str, items: Sequence[str]) -> dict:
         ones), a key given twice, or a value that is not what the setting
         takes (the message says what it takes and gives the default).
     """
-    from sqpbmpc.problems.common import settings
+    from sqpbmpc.problems.common import setting_text, settings
 
     defaults = _problem_defaults(problem)
     out: dict = {}
@@ -130,7 +125,7 @@ def _parse_settings(problem: str, items: Sequence[str]) -> dict:
             value = _parse_value(default, text)
         except ValueError as exc:
             raise SQPBMPCError(f"--set {item}: {key} {exc}, got {text!r}; "
-                               f"the default is {_cli_text(default)}") from None
+                               f"the default is {setting_text(default)}") from None
         try:
             settings(problem, defaults, {key: value})
         except SQPBMPCError as exc:
@@ -141,11 +136,13 @@ def _parse_settings(problem: str, items: Sequence[str]) -> dict:
 
 def _settings_epilog() -> str:
     """The ``run --help`` text of ``--set``: every problem's settings with their defaults."""
+    from sqpbmpc.problems.common import setting_text
+
     parts = ["--set KEY=VALUE sets any setting of the problem (repeatable; a tuple takes comma-separated "
              "numbers, an int an integer, a float a number). --paper-cost is --set rho_r=0 (the two together "
              "are an error). The settings and their defaults:"]
     for problem in ("orbit", "navigation"):
-        pairs = " ".join(f"{k}={_cli_text(v)}" for k, v in _problem_defaults(problem).items())
+        pairs = " ".join(f"{k}={setting_text(v)}" for k, v in _problem_defaults(problem).items())
         parts.append(f"{problem}: {pairs}")
     return "\n\n".join(textwrap.fill(p, width=100, subsequent_indent="  " if i else "") for i, p in enumerate(parts))
 
@@ -209,6 +206,14 @@ def _parser() -> argparse.ArgumentParser:
     exp.add_argument("--jobs", type=_positive_int, default=1, help="closed loops run in parallel processes")
     exp.add_argument("--force", action="store_true",
                      help="overwrite an earlier report in --out (robustness: forget its results and start over)")
+    exp.add_argument("--env", nargs="+", choices=["forest", "gap", "zigzag"], default=None,
+                     help="robustness: these environments only (default all; --quick: forest)")
+    exp.add_argument("--starts", type=_positive_int, default=None,
+                     help="robustness: starts per environment (default 8; --quick 3)")
+    exp.add_argument("--set", action="append", dest="settings", default=None, metavar="KEY=VALUE",
+                     help="robustness: a navigation setting for every run, e.g. --set n_rays=32 (repeatable; "
+                          "the keys are those of 'sqpbmpc run --help'; x0 is the starts')")
+    exp.add_argument("--no-casadi", action="store_true", help="robustness: leave CasADi + IPOPT out")
 
     bench = sub.add_parser("bench", help="print the performance table and the targets")
     bench.add_argument("--quick", action="store_true", help="fewer repeats and shorter runs")
@@ -288,9 +293,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .experiments.robustness import run_robustness
 
             resolve_backend(args.qp_solver)
+            changed = _parse_settings("navigation", args.settings or ())
+            if "x0" in changed:
+                raise SQPBMPCError("--set x0: the experiment's starts set x0; choose their number with --starts")
             args.out = args.out or "robustness"
             rob = run_robustness(args.out, quick=args.quick, qp_solver=args.qp_solver, jobs=args.jobs,
-                                 force=args.force, echo=_echo)
+                                 force=args.force, echo=_echo, environments=args.env, starts=args.starts,
+                                 casadi=False if args.no_casadi else None, settings=changed)
             failed = sum(1 for r in rob.rows if not r.ok)
             met = sum(1 for t in rob.targets if t.met)
             print(f"wrote {args.out}/report.md, results.csv, robustness.json ({len(rob.rows)} closed loops: "
@@ -300,6 +309,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "experiment":
             from .experiments.constrained import run_constrained
 
+            given = [name for name, value in (("--env", args.env), ("--starts", args.starts),
+                                              ("--set", args.settings), ("--no-casadi", args.no_casadi)) if value]
+            if given:
+                raise SQPBMPCError(f"{', '.join(given)}: for the robustness experiment only")
             resolve_backend(args.qp_solver)
             args.out = args.out or "constrained"
             rows = run_constrained(args.out, quick=args.quick, qp_solver=args.qp_solver, force=args.force,

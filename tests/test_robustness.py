@@ -65,6 +65,16 @@ def test_cases_cover_every_environment_start_and_configuration():
         rb.robustness_cases(environments=["moon"])
 
 
+def test_settings_change_every_run_but_not_the_starts():
+    cases = rb.robustness_cases(starts=2, environments=["gap"], casadi=True, settings={"n_rays": 32, "rho3": 30.0})
+    assert len(cases) == 2 * 3
+    assert all(dict(c.overrides)["n_rays"] == 32 and dict(c.overrides)["rho3"] == 30.0 for c in cases)
+    assert [dict(c.overrides)["x0"] for c in cases[::3]] == rb.robustness_starts(2)
+    assert all(rb.start_of(failure_row(c, "", 0.0)) == dict(c.overrides)["x0"] for c in cases)
+    with pytest.raises(InvalidArgumentError, match="x0 is set by the experiment's starts"):
+        rb.robustness_cases(settings={"x0": (0.0, 0.0, 0.0)})
+
+
 def test_rows_give_back_their_configuration_and_start():
     for case in rb.robustness_cases(starts=3, environments=["gap"], casadi=True):
         row = failure_row(case, "", 0.0)
@@ -330,6 +340,16 @@ def test_a_tiny_run_writes_its_files_and_resumes(tmp_path):
     assert (tmp_path / "trajectories.png").is_file()
 
 
+def test_a_run_with_changed_settings_says_so_and_uses_them(tmp_path):
+    res = rb.run_robustness(tmp_path, starts=1, environments=["gap"], duration=0.3, casadi=False, echo=quiet,
+                            settings={"n_rays": 8})
+    assert all(r.ok and "n_rays=8" in r.overrides for r in res.rows)
+    text = (tmp_path / "report.md").read_text()
+    assert "every run with the navigation settings `n_rays = 8` in place of the defaults" in text
+    assert "`sqpbmpc experiment robustness --env gap --starts 1 --set n_rays=8 --no-casadi`" in text
+    assert json.loads((tmp_path / "robustness.json").read_text())["problem_settings"] == {"n_rays": 8}
+
+
 def test_without_casadi_the_report_says_so(tmp_path, monkeypatch):
     import sqpbmpc.experiments.casadi_baseline as cb
 
@@ -355,8 +375,25 @@ def test_command_line_passes_its_options(monkeypatch, tmp_path, capsys):
     assert seen["out"] == str(tmp_path) and seen["quick"] and seen["jobs"] == 2 and seen["force"]
     assert seen["qp_solver"] == "osqp"
     assert "1 of 1 targets met" in capsys.readouterr().out
+    assert seen["environments"] is None and seen["starts"] is None and seen["casadi"] is None
+    assert seen["settings"] == {}
     assert main(["experiment", "robustness"]) == 0 and seen["out"] == "robustness" and not seen["quick"]
+    assert main(["experiment", "robustness", "--env", "gap", "zigzag", "--starts", "24", "--set", "n_rays=32",
+                 "--set", "rho3=30", "--no-casadi"]) == 0
+    assert seen["environments"] == ["gap", "zigzag"] and seen["starts"] == 24 and seen["casadi"] is False
+    assert seen["settings"] == {"n_rays": 32, "rho3": 30.0}
     assert main(["experiment", "robustness", "--qp-solver", "no-such-backend"]) == 2
+    for bad, message in ((["--set", "x0=0,0,0"], "the experiment's starts set x0"),
+                         (["--set", "n_rays=abc"], "n_rays takes an integer"),
+                         (["--set", "orbit_radius=2"], "unknown navigation setting")):
+        assert main(["experiment", "robustness", *bad]) == 2
+        assert message in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # argparse's own check
+        main(["experiment", "robustness", "--starts", "0"])
+    assert "expected a positive integer" in capsys.readouterr().err
+    # the constrained experiment refuses the options that are the robustness experiment's
+    assert main(["experiment", "constrained", "--starts", "3", "--no-casadi"]) == 2
+    assert "--starts, --no-casadi: for the robustness experiment only" in capsys.readouterr().err
 
 
 def test_docs_page_includes_the_committed_report_and_its_figure():

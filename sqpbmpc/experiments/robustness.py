@@ -38,7 +38,7 @@ import csv
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -125,7 +125,7 @@ def robustness_starts(n: int = 8, seed: int = SEED) -> list[tuple[float, float, 
 
 def robustness_cases(quick: bool = False, starts: int | None = None, qp_solver=DEFAULT_QP_SOLVER, *,
                      environments: Sequence[str] | None = None, casadi: bool | None = None,
-                     duration: float | None = None) -> list[Case]:
+                     duration: float | None = None, settings: Mapping[str, Any] | None = None) -> list[Case]:
     """Every (environment, start, configuration) of the experiment, configurations side by side per start.
 
     Parameters
@@ -143,6 +143,11 @@ def robustness_cases(quick: bool = False, starts: int | None = None, qp_solver=D
         Include CasADi + IPOPT (default: when casadi is installed).
     duration : float, optional
         Closed-loop length (default the scenario's 60 s; every run stops at the goal).
+    settings : mapping, optional
+        Navigation settings changed in every run (keys of
+        :data:`~sqpbmpc.problems.navigation.NAVIGATION_DEFAULTS`, e.g.
+        ``{"n_rays": 32}``), checked when a case's scenario is built; ``x0`` is
+        the experiment's own (its starts).
 
     Returns
     -------
@@ -153,7 +158,7 @@ def robustness_cases(quick: bool = False, starts: int | None = None, qp_solver=D
     Raises
     ------
     InvalidArgumentError
-        For an unknown environment or an invalid number of starts.
+        For an unknown environment, an invalid number of starts, or ``x0`` among the settings.
     """
     from .casadi_baseline import casadi_available
 
@@ -163,10 +168,13 @@ def robustness_cases(quick: bool = False, starts: int | None = None, qp_solver=D
         if e not in ENV_NAMES:
             raise InvalidArgumentError(f"unknown environment {e!r}; choose from {', '.join(ENV_NAMES)}")
     with_ipopt = casadi_available() if casadi is None else bool(casadi)
+    fixed = dict(settings or {})
+    if "x0" in fixed:
+        raise InvalidArgumentError("x0 is set by the experiment's starts; choose their number with starts")
     cases = []
     for env in envs:
         for x0 in robustness_starts(n):
-            over = {"x0": x0}
+            over = {**fixed, "x0": x0}
             cases.append(Case("navigation", env, SWITCHES, qp_solver, over, duration=duration))
             cases.append(Case("navigation", env, SWITCHES, qp_solver, over, duration=duration, multistart=False))
             if with_ipopt:
@@ -534,7 +542,8 @@ def write_robustness_report(outdir, rows: Sequence[ResultRow], settings: Mapping
         The experiment's rows.
     settings : mapping
         ``quick``, ``starts`` (the list of starts), ``qp_solver``, ``casadi``
-        (whether IPOPT ran), ``wall_time_s``, ``ran``, ``skipped``, ``executor``, ``command``.
+        (whether IPOPT ran), ``wall_time_s``, ``ran``, ``skipped``, ``executor``, ``command``;
+        optionally ``problem_settings`` (the navigation settings changed in every run).
 
     Returns
     -------
@@ -586,7 +595,12 @@ def _report(rows, stats, targets, ratios, fig, settings, routes, route_stats) ->
                 f"the nominal start, then starts moved uniformly by up to {PERTURBATION[0]:g} m in x and y and "
                 f"{PERTURBATION[2]:g} rad in heading (seed {SEED}, rounded to {_DECIMALS} decimals), the same "
                 "in every environment. Each closed loop runs until the robot is within the goal tolerance "
-                f"(at most {fmt(settings.get('duration_s') or 60.0, 'g')} s). Configurations: **SQP + multi-start** "
+                f"(at most {fmt(settings.get('duration_s') or 60.0, 'g')} s)"
+                + ("" if not settings.get("problem_settings") else
+                   "; every run with the navigation settings "
+                   + ", ".join(f"`{k} = {v}`" for k, v in settings["problem_settings"].items())
+                   + " in place of the defaults")
+                + ". Configurations: **SQP + multi-start** "
                 "(the default: the navigation scenario's "
                 "`MultiStart`), **SQP, warm start only** (`multistart=False`), and **CasADi + IPOPT** on the "
                 "same transcription and warm start"
@@ -711,7 +725,8 @@ class RobustnessResult:
 def run_robustness(out="robustness", quick: bool = False, starts: int | None = None,
                    qp_solver=DEFAULT_QP_SOLVER, jobs: int = 1, force: bool = False,
                    echo: Callable[[str], None] = print, *, environments: Sequence[str] | None = None,
-                   duration: float | None = None, casadi: bool | None = None) -> RobustnessResult:
+                   duration: float | None = None, casadi: bool | None = None,
+                   settings: Mapping[str, Any] | None = None) -> RobustnessResult:
     """Run the experiment and write ``results.csv``, the step logs, ``report.md``, ``robustness.json`` and the figure.
 
     Parameters
@@ -732,18 +747,24 @@ def run_robustness(out="robustness", quick: bool = False, starts: int | None = N
         Where progress lines go.
     environments, duration, casadi
         Narrow the experiment (:func:`robustness_cases`).
+    settings : mapping, optional
+        Navigation settings changed in every run (:func:`robustness_cases`), e.g. ``{"n_rays": 32}``;
+        the report names them.
 
     Returns
     -------
     RobustnessResult
     """
+    from sqpbmpc.problems.common import setting_text
+
     from .casadi_baseline import casadi_available
 
     with_ipopt = casadi_available() if casadi is None else bool(casadi)
     if casadi is None and not with_ipopt:
         echo("casadi is not installed: CasADi + IPOPT is skipped (pip install 'sqpbmpc[casadi]')")
+    changed = dict(settings or {})
     cases = robustness_cases(quick, starts, qp_solver, environments=environments, casadi=with_ipopt,
-                             duration=duration)
+                             duration=duration, settings=changed)
     outdir = Path(out)
     if outdir.exists() and not outdir.is_dir():
         raise InvalidArgumentError(f"output path {outdir} exists and is not a folder")
@@ -751,14 +772,17 @@ def run_robustness(out="robustness", quick: bool = False, starts: int | None = N
     sweep = run_cases(cases, outdir / "results.csv", force=force, jobs=jobs, step_logs=outdir,
                       require_step_logs=True, echo=echo)
     n = (3 if quick else 8) if starts is None else starts
-    command = "sqpbmpc experiment robustness" + (" --quick" if quick else "") + (f" --jobs {jobs}" if jobs > 1
-                                                                               else "")
-    settings = dict(quick=quick, starts=[list(s) for s in robustness_starts(n)], qp_solver=cases[0].backend,
-                    casadi=with_ipopt, casadi_installed=casadi_available(),
-                    environments=list(dict.fromkeys(c.env for c in cases)),
-                    duration_s=duration, wall_time_s=sweep.wall_time_s, ran=sweep.ran, skipped=sweep.skipped,
-                    executor=sweep.executor, command=command)
-    data = write_robustness_report(outdir, sweep.rows, settings)
+    envs = list(dict.fromkeys(str(c.env) for c in cases))
+    command = " ".join(["sqpbmpc experiment robustness", *(["--quick"] if quick else []),
+                        *(["--env", *envs] if environments is not None else []),
+                        *([f"--starts {starts}"] if starts is not None else []),
+                        *(f"--set {k}={setting_text(v)}" for k, v in changed.items()),
+                        *(["--no-casadi"] if casadi is False else []), *([f"--jobs {jobs}"] if jobs > 1 else [])])
+    meta = dict(quick=quick, starts=[list(s) for s in robustness_starts(n)], qp_solver=cases[0].backend,
+                casadi=with_ipopt, casadi_installed=casadi_available(), environments=envs,
+                problem_settings=changed, duration_s=duration, wall_time_s=sweep.wall_time_s, ran=sweep.ran,
+                skipped=sweep.skipped, executor=sweep.executor, command=command)
+    data = write_robustness_report(outdir, sweep.rows, meta)
     stats = [RobustnessStats(**s) for s in data["stats"]]
     targets = [Target(t["env"], t["name"], t["measured"], t["met"]) for t in data["targets"]]
     return RobustnessResult(sweep.rows, stats, targets, data["step_time_ratio"], sweep.ran, sweep.skipped,
