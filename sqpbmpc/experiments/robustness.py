@@ -578,6 +578,8 @@ def _analyse(outdir: Path, rows: list) -> tuple[list, list, dict, dict]:
 
 
 def _report(rows, stats, targets, ratios, fig, settings, routes, route_stats) -> Report:
+    from sqpbmpc.problems.common import setting_text
+
     R = Report("Route robustness")
     starts = [tuple(s) for s in settings["starts"]]
     envs = list(dict.fromkeys(s.env for s in stats))
@@ -598,7 +600,7 @@ def _report(rows, stats, targets, ratios, fig, settings, routes, route_stats) ->
                 f"(at most {fmt(settings.get('duration_s') or 60.0, 'g')} s)"
                 + ("" if not settings.get("problem_settings") else
                    "; every run with the navigation settings "
-                   + ", ".join(f"`{k} = {v}`" for k, v in settings["problem_settings"].items())
+                   + ", ".join(f"`{k} = {setting_text(v)}`" for k, v in settings["problem_settings"].items())
                    + " in place of the defaults")
                 + ". Configurations: **SQP + multi-start** "
                 "(the default: the navigation scenario's "
